@@ -7,6 +7,7 @@ import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import ClassVar
 
 import pytest
@@ -84,6 +85,12 @@ def test_finetune(victim: dict, adversary: dict, tmp_path: Path, naive: bool) ->
     else:
         assert summary["termination_mode"] == "stochastic"
         assert summary["p_max_start"] == 0.05 and summary["p_max_end"] == pytest.approx(0.4)
+        # A resumed finetune continues the curriculum: its step counter starts at the iterations done.
+        resumed = FinetuneTask(victim=victim["checkpoint"], resume=summary["checkpoint"])
+        runner = SimpleNamespace(env=SimpleNamespace(env=SimpleNamespace(common_step_counter=0)))
+        resumed.prepare_runner(runner)
+        done = torch.load(summary["checkpoint"])["iter"] - torch.load(victim["checkpoint"])["iter"] + 1
+        assert done == 2 and runner.env.env.common_step_counter == 2 * resumed.ppo.num_steps_per_env
 
 
 # The README's extension example, verbatim.
