@@ -24,15 +24,12 @@ NO_DR="--env.randomization.friction 1 1 --env.randomization.restitution 0 0 --en
   --env.randomization.force 0 --env.randomization.torque 0 --env.randomization.kp 1 1 --env.randomization.kd 1 1
   --env.randomization.push-speed 0"
 FLAT="--env.terrain.proportions 1 0 0 0 0 --env.terrain.max-init-level 0 --env.no-curriculum"
-# IsaacLab's Go2 rough weights: stronger tracking, air time nearly off (its 0.5 s target penalises Go2-sized steps).
-ISAACLAB_GO2="--env.rewards.tracking-lin-vel 1.5 --env.rewards.tracking-ang-vel 0.75 --env.rewards.feet-air-time 0.01"
-LEAN="--env.rewards.alive 0 --env.rewards.base-flat 0 --env.rewards.base-height 0 --env.rewards.feet-slide 0
-  --env.rewards.feet-stumble 0 --env.rewards.joint-vel 0"
-KP2="--env.randomization.kp 1.6 2.6 --env.randomization.kd 1.6 2.6"  # Kp 32-52: the gain range doubled
-declare -A LOCO_VARIANT=([paper]="" [no_torque]="--env.randomization.torque 0" [flat_no_dr]="$FLAT $NO_DR"
-  [isaaclab_go2]="$ISAACLAB_GO2" [isaaclab_go2_kp2]="$ISAACLAB_GO2 $KP2"
-  [isaaclab_go2_no_torque]="$ISAACLAB_GO2 --env.randomization.torque 0" [isaaclab_go2_lean]="$ISAACLAB_GO2 $LEAN"
-  [paper_kp2]="$KP2")
+# Before session 3's fix the defaults were legged_gym's: rewards 1.0 / 0.5 / air time 1.0 and Kp 20, Kd 0.5
+# (the gain range below is 20 x (0.8, 1.3)). Its first run, VARIANTS "paper no_torque", used those.
+LEGGED_GYM="--env.rewards.tracking-lin-vel 1.0 --env.rewards.tracking-ang-vel 0.5 --env.rewards.feet-air-time 1.0
+  --env.randomization.kp 0.4 0.65 --env.randomization.kd 0.4 0.65"
+declare -A LOCO_VARIANT=([default]="" [no_torque]="--env.randomization.torque 0" [flat_no_dr]="$FLAT $NO_DR"
+  [legged_gym]="$LEGGED_GYM" [legged_gym_no_torque]="$LEGGED_GYM --env.randomization.torque 0")
 for stage in "$@"; do case $stage in
   smoke)
     nvidia-smi --query-gpu=name,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
@@ -44,13 +41,13 @@ for stage in "$@"; do case $stage in
     timeout ${BENCH_TIMEOUT:-560} python3 scripts/bench.py --device cuda --num-envs 1024 8192 4096 --steps 100 --iterations 4 \
       --out "$OUT/bench.json" > "$OUT/bench.log" 2>&1; grep -A12 "^device:" "$OUT/bench.log" ;;
   loco)  # Stage I variants side by side (VARIANTS, names from LOCO_VARIANT); each call resumes the last
-    for k in ${VARIANTS:-paper}; do
+    for k in ${VARIANTS:-default}; do
       echo "${LOCO_VARIANT[$k]}" > "$W/keep/loco_$k.args"
       train ${LOCO_TIMEOUT:-300} --task locomotion --num-envs $((${LOCO_ENVS:-4096} / D)) --iterations 5000 --ppo.save-interval 25 \
         --time-limit-min ${LOCO_MIN:-2.5} ${LOCO_VARIANT[$k]} $(resume loco_$k) $(fresh $W/loco_$k) > "$OUT/loco_$k.log" 2>&1 &
     done; wait
-    for k in ${VARIANTS:-paper}; do keep $W/loco_$k loco_$k; done ;;
-  pick)  # PICK=paper|no_torque: the Stage I run that later stages attack and finetune
+    for k in ${VARIANTS:-default}; do keep $W/loco_$k loco_$k; done ;;
+  pick)  # PICK=<variant>: the Stage I run that later stages attack and finetune
     cp "$W/keep/loco_$PICK.pt" "$W/keep/locomotion.pt"; cp "$W/keep/loco_$PICK.args" "$W/keep/victim.args" ;;
   attack_all)  # the main adversary and the force-only Table IV ablations, side by side
     v="--victim $(victim) $(victim_args)"

@@ -4,16 +4,19 @@ python scripts/play.py [--victim PT] [--adversary PT] [--out play.gif] [--terrai
 The Newton rollout's joint_q is replayed into a plain MuJoCo model (the same asset on the rollout's
 terrain tile) and drawn by MuJoCo's offscreen renderer, with the adversary's force on the base (red)
 and the command the victim is given (blue; the malicious one under a command attack) as arrows.
-MUJOCO_GL defaults to osmesa (software GL, headless; Debian package libosmesa6); set MUJOCO_GL=egl on a
+MUJOCO_GL defaults to osmesa where libOSMesa is installed (software GL, headless; Debian package libosmesa6); set MUJOCO_GL=egl on a
 GPU host. Where no GL context can be made, the frames fall back to a matplotlib top and side view of
 the base track and the feet, with the same arrows.
 """
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 
-os.environ.setdefault("MUJOCO_GL", "osmesa")  # read when mujoco is first imported (newton imports it)
+# Read when mujoco is first imported. Without libOSMesa, asking for osmesa makes that import itself fail.
+if ctypes.util.find_library("OSMesa"):
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
 
 import sys  # noqa: E402
 from collections.abc import Iterator  # noqa: E402
@@ -148,7 +151,7 @@ def play(victim: str | None = None, adversary: str | None = None, out: str = "pl
     rollout = record(str(resolve_policy_path(victim, "victim")), adversary, steps, resolve_device(device), terrain,
                      level, seed)
     model = sim2sim.mujoco_model(rollout.boxes, width, height)
-    gl = os.environ["MUJOCO_GL"]
+    gl = os.environ.get("MUJOCO_GL", "unset")
     try:
         renderer = mujoco.Renderer(model, height, width)
     except Exception as e:  # noqa: BLE001 - any GL failure means the same: no offscreen context here

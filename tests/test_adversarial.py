@@ -41,15 +41,17 @@ def test_privileged_features_on_a_scripted_scene() -> None:
     assert env.privileged[:, :4].min() >= 5 * env.step_dt
 
 
-def make_attack_env(fraction: float, **cfg) -> AttackEnv:
+def make_attack_env(fraction: float, action_std: float = 0.0, **cfg) -> AttackEnv:
+    """8 envs; the victim holds the default pose, or acts like an untrained policy (Gaussian actions)."""
     env = Go2Env(quiet_cfg(), num_envs=8, device="cpu", seed=1)
     attack = Attack(AttackCfg(attacked_fraction=fraction, **cfg), env, seed=0)
-    victim = lambda obs: torch.zeros(obs.batch_size[0], 12)  # noqa: E731 - holds the default pose
+    g = torch.Generator().manual_seed(0)
+    victim = lambda obs: action_std * torch.randn(obs.batch_size[0], 12, generator=g)  # noqa: E731
     return AttackEnv(env, attack, victim, ("air_time", "thigh_shank_contact", "contact_forces"), 10.0)
 
 
 def test_max_force_topples_more_than_no_force() -> None:
-    adv = make_attack_env(0.5, command=False, observation=False)
+    adv = make_attack_env(0.5, action_std=1.0, command=False, observation=False)
     attacked = adv.attack.attacked
     falls = torch.zeros(8)
     for _ in range(200):

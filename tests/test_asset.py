@@ -90,7 +90,7 @@ def test_newton_stands() -> None:
 
     assert np.isfinite(body_q).all()
     base_z = settled[:, bases, 2]
-    assert ((base_z > 0.24) & (base_z < 0.30)).all(), base_z  # Kp 20 sags below the 0.33 geometry
+    assert ((base_z > 0.28) & (base_z < 0.32)).all(), base_z  # Kp 40 holds ~0.30 m (Kp 20 sagged to 0.265)
     foot_centre = settled[:, feet, :3] + _rotate(settled[:, feet, 3:], np.array([-0.002, 0.0, 0.0]))
     assert (foot_centre[..., 2] - 0.022 > -0.005).all()  # (the landing impact itself dips ~9 mm)
     # the base shifts ~8 cm back while the legs sag on landing; after that it must hold still

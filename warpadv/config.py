@@ -39,13 +39,16 @@ class ObsCfg:
 
 @dataclass
 class RewardCfg:
-    """Weights of the 14 terms (kernels/rewards.py REWARD_TERMS); each term is also scaled by the policy dt."""
+    """Weights of the 14 terms (kernels/rewards.py REWARD_TERMS); each term is also scaled by the policy dt.
 
-    tracking_lin_vel: float = 1.0
-    tracking_ang_vel: float = 0.5
+    Tracking and air time follow IsaacLab's Go2 rough task: with legged_gym's 1.0 / 0.5 / 1.0 a
+    standing Go2 out-earned a trot (benchmarks/FINDINGS.md, finding 6)."""
+
+    tracking_lin_vel: float = 1.5
+    tracking_ang_vel: float = 0.75
     alive: float = 0.25
     base_flat: float = -1.0
-    feet_air_time: float = 1.0
+    feet_air_time: float = 0.01
     lin_vel_z: float = -2.0
     ang_vel_xy: float = -0.05
     joint_acc: float = -2.5e-7

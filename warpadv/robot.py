@@ -19,8 +19,10 @@ DEFAULT_JOINT_POS: np.ndarray = np.array(
 )
 TORQUE_LIMITS: np.ndarray = np.tile(np.array([23.7, 23.7, 45.43], dtype=np.float32), 4)  # N·m
 
-KP: float = 20.0  # legged_gym PD gains
-KD: float = 0.5
+# PD gains: twice legged_gym's 20 / 0.5. At those the calves sag 0.3 rad at stance and PPO never
+# found a gait in 640 iterations; at these it does (benchmarks/FINDINGS.md, finding 6).
+KP: float = 40.0
+KD: float = 1.0
 ACTION_SCALE: float = 0.25  # target = default + scale * action
 SPAWN_HEIGHT: float = 0.42  # base z at reset [m]
 NOMINAL_MASS: float = 6.921 + 4 * (0.678 + 1.152 + 0.154 + 0.04)  # 15.017 kg, rotors excluded
