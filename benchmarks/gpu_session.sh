@@ -1,6 +1,11 @@
 #!/usr/bin/env bash
 # What each device run executed, by stage: bash benchmarks/gpu_session.sh STAGE...
 # Logs, summaries and checkpoints go to $OUT; work dirs live in /tmp/gpu on the device machine.
+# A session's calls, after the kit, each about 3-5 minutes and resuming the previous one's checkpoints:
+#   VARIANTS="default no_torque" LOCO_ENVS=2048 LOCO_MIN=3 bash benchmarks/gpu_session.sh loco pack  (repeat)
+#   PICK=no_torque bash benchmarks/gpu_session.sh pick attack_all pack
+#   bash benchmarks/gpu_session.sh finetune_all pack;  bash benchmarks/gpu_session.sh bench pack
+# On a fresh machine, carry earlier checkpoints in ckpt/<name>.pt (and ckpt/victim.args) to resume them.
 set -uo pipefail
 # The device has no package index: link kernels/ and tasks/ into warpadv/ instead of pip install -e.
 ln -sfn ../kernels warpadv/kernels; ln -sfn ../tasks warpadv/tasks
