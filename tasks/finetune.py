@@ -54,8 +54,8 @@ class FinetuneTask(AttackTask):
         return self.ppo.runner_cfg({"actor": ["policy"], "critic": ["critic"]}, algorithm_class=algorithm)
 
     def prepare_runner(self, runner) -> None:
-        """Start from the victim's Stage I weights, optimizer and iteration. A --resume run instead
-        picks the p_max curriculum up at the finetune iterations its checkpoint has done."""
+        """Start from the victim's Stage I weights, optimizer and iteration. A --resume run (already
+        restored) instead picks the p_max curriculum up at the finetune iterations it has done."""
         from warpadv.policy import resolve_policy_path
         from warpadv.train import load_checkpoint, load_runner_state
 
@@ -64,5 +64,5 @@ class FinetuneTask(AttackTask):
             load_runner_state(runner, victim, "--victim")
         else:
             # rsl-rl reruns the checkpoint's index: a finetune from a victim at iteration V runs V, V+1, ...
-            done = load_checkpoint(self.resume, "--resume").get("iter", 0) - load_checkpoint(victim, "--victim").get("iter", 0) + 1
+            done = runner.current_learning_iteration - load_checkpoint(victim, "--victim").get("iter", 0) + 1
             runner.env.env.common_step_counter = max(done, 0) * self.ppo.num_steps_per_env

@@ -102,4 +102,4 @@ class LocomotionTask:
         return self.ppo.runner_cfg({"actor": ["policy"], "critic": ["critic"]})
 
     def prepare_runner(self, runner) -> None:
-        """Hook between building the runner and training (Stage III loads the victim here)."""
+        """Hook between restoring --resume and training (Stage III loads the victim here)."""

@@ -87,9 +87,11 @@ def test_finetune(victim: dict, adversary: dict, tmp_path: Path, naive: bool) ->
         assert summary["p_max_start"] == 0.05 and summary["p_max_end"] == pytest.approx(0.4)
         # A resumed finetune continues the curriculum: its step counter starts at the iterations done.
         resumed = FinetuneTask(victim=victim["checkpoint"], resume=summary["checkpoint"])
-        runner = SimpleNamespace(env=SimpleNamespace(env=SimpleNamespace(common_step_counter=0)))
+        restored = torch.load(summary["checkpoint"])["iter"]  # train() restores --resume before the hook
+        runner = SimpleNamespace(current_learning_iteration=restored,
+                                 env=SimpleNamespace(env=SimpleNamespace(common_step_counter=0)))
         resumed.prepare_runner(runner)
-        done = torch.load(summary["checkpoint"])["iter"] - torch.load(victim["checkpoint"])["iter"] + 1
+        done = restored - torch.load(victim["checkpoint"])["iter"] + 1
         assert done == 2 and runner.env.env.common_step_counter == 2 * resumed.ppo.num_steps_per_env
 
 

@@ -102,9 +102,9 @@ def train(task) -> dict:
 
     env = task.make_env(device, num_envs)
     runner = Runner(env, task.runner_cfg(env), log_dir=str(log_dir), device=device)
-    task.prepare_runner(runner)
     if task.resume:
         load_runner_state(runner, task.resume)
+    task.prepare_runner(runner)
     start_it = runner.current_learning_iteration
     start = time.time()
     done = _learn(runner, task, start)
