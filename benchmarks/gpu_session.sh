@@ -2,8 +2,8 @@
 # What each device run executed, by stage: bash benchmarks/gpu_session.sh STAGE...
 # Logs, summaries and checkpoints go to $OUT; work dirs live in /tmp/gpu on the device machine.
 # A session's calls, after the kit, each about 3-5 minutes and resuming the previous one's checkpoints:
-#   VARIANTS="default no_torque" LOCO_ENVS=2048 LOCO_MIN=3 bash benchmarks/gpu_session.sh loco pack  (repeat)
-#   PICK=no_torque bash benchmarks/gpu_session.sh pick attack_all pack
+#   VARIANTS="default paper_torque" LOCO_ENVS=2048 LOCO_MIN=3 bash benchmarks/gpu_session.sh loco pack  (repeat)
+#   PICK=default bash benchmarks/gpu_session.sh pick attack_all pack
 #   bash benchmarks/gpu_session.sh finetune_all pack;  bash benchmarks/gpu_session.sh bench pack
 # On a fresh machine, carry earlier checkpoints in ckpt/<name>.pt (and ckpt/victim.args) to resume them.
 set -uo pipefail
@@ -30,10 +30,11 @@ NO_DR="--env.randomization.friction 1 1 --env.randomization.restitution 0 0 --en
   --env.randomization.push-speed 0"
 FLAT="--env.terrain.proportions 1 0 0 0 0 --env.terrain.max-init-level 0 --env.no-curriculum"
 # Before session 3's fix the defaults were legged_gym's: rewards 1.0 / 0.5 / air time 1.0 and Kp 20, Kd 0.5
-# (the gain range below is 20 x (0.8, 1.3)). Its first run, VARIANTS "paper no_torque", used those.
-LEGGED_GYM="--env.rewards.tracking-lin-vel 1.0 --env.rewards.tracking-ang-vel 0.5 --env.rewards.feet-air-time 1.0
+# (the gain range below is 20 x (0.8, 1.3)), with the paper's 10 N m base torque (off by default since
+# session 4). Its first run, VARIANTS "paper no_torque", used those.
+LEGGED_GYM="--env.randomization.torque 10 --env.rewards.tracking-lin-vel 1.0 --env.rewards.tracking-ang-vel 0.5 --env.rewards.feet-air-time 1.0
   --env.randomization.kp 0.4 0.65 --env.randomization.kd 0.4 0.65"
-declare -A LOCO_VARIANT=([default]="" [no_torque]="--env.randomization.torque 0" [flat_no_dr]="$FLAT $NO_DR"
+declare -A LOCO_VARIANT=([default]="" [paper_torque]="--env.randomization.torque 10" [flat_no_dr]="$FLAT $NO_DR"
   [legged_gym]="$LEGGED_GYM" [legged_gym_no_torque]="$LEGGED_GYM --env.randomization.torque 0")
 for stage in "$@"; do case $stage in
   smoke)

@@ -29,8 +29,9 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def victim(tmp_path_factory) -> dict:
     out = tmp_path_factory.mktemp("loco")
+    # 0.5 s episodes, so time-outs end some within the 48 steps and the episode statistics exist
     result = run_cli("--task", "locomotion", "--device", "cpu", "--num-envs", "4", "--iterations", "2",
-                     "--log-dir", str(out))
+                     "--env.terminations.episode-s", "0.5", "--log-dir", str(out))
     assert result.returncode == 0, result.stderr[-2000:]
     return json.loads((out / "summary.json").read_text())
 

@@ -76,8 +76,9 @@ class RandomizationCfg:
     """kg added to the base, per env, at start-up."""
     force: float = 10.0
     """Constant base-frame force, U(-force, force) per axis, drawn at each reset [N]."""
-    torque: float = 10.0
-    """Constant base-frame torque, U(-torque, torque) per axis, drawn at each reset [N m]."""
+    torque: float = 0.0
+    """Constant base-frame torque, U(-torque, torque) per axis, drawn at each reset [N m]. The paper's
+    10 spins the Kp-40 robot about yaw and kept it from learning (benchmarks/FINDINGS.md, finding 6)."""
     joint_pos_offset: float = 0.2
     """Reset joint positions are the default pose plus U(-offset, offset) [rad]."""
     joint_vel_offset: float = 2.0
