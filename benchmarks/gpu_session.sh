@@ -32,10 +32,10 @@ FLAT="--env.terrain.proportions 1 0 0 0 0 --env.terrain.max-init-level 0 --env.n
 # Before session 3's fix the defaults were legged_gym's: rewards 1.0 / 0.5 / air time 1.0 and Kp 20, Kd 0.5
 # (the gain range below is 20 x (0.8, 1.3)), with the paper's 10 N m base torque (off by default since
 # session 4). Its first run, VARIANTS "paper no_torque", used those.
-LEGGED_GYM="--env.randomization.torque 10 --env.rewards.tracking-lin-vel 1.0 --env.rewards.tracking-ang-vel 0.5 --env.rewards.feet-air-time 1.0
+LEGGED_GYM="--env.rewards.tracking-lin-vel 1.0 --env.rewards.tracking-ang-vel 0.5 --env.rewards.feet-air-time 1.0
   --env.randomization.kp 0.4 0.65 --env.randomization.kd 0.4 0.65"
 declare -A LOCO_VARIANT=([default]="" [paper_torque]="--env.randomization.torque 10" [flat_no_dr]="$FLAT $NO_DR"
-  [legged_gym]="$LEGGED_GYM" [legged_gym_no_torque]="$LEGGED_GYM --env.randomization.torque 0")
+  [legged_gym]="$LEGGED_GYM --env.randomization.torque 10" [legged_gym_no_torque]="$LEGGED_GYM")
 for stage in "$@"; do case $stage in
   smoke)
     nvidia-smi --query-gpu=name,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"

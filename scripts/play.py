@@ -5,8 +5,8 @@ The Newton rollout's joint_q is replayed into a plain MuJoCo model (the same ass
 terrain tile) and drawn by MuJoCo's offscreen renderer, with the adversary's force on the base (red)
 and the command the victim is given (blue; the malicious one under a command attack) as arrows.
 MUJOCO_GL defaults to osmesa where libOSMesa is installed (software GL, headless; Debian package
-libosmesa6); set MUJOCO_GL=egl on a GPU host. Where no GL context can be made, the frames fall back to a matplotlib top and side view of
-the base track and the feet, with the same arrows.
+libosmesa6); set MUJOCO_GL=egl on a GPU host. Where no GL context can be made, the frames fall back
+to a matplotlib top and side view of the base track and the feet, with the same arrows.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ import pytest
 import torch
 import tyro
 
-from warpadv.config import EnvCfg, RewardCfg
+from warpadv.config import EnvCfg, ObsCfg, RewardCfg, TerminationCfg
 from warpadv.tasks import AttackTask, FinetuneTask, LocomotionTask
 from warpadv.train import train
 
@@ -95,6 +95,20 @@ def test_finetune(victim: dict, adversary: dict, tmp_path: Path, naive: bool) ->
         done = restored - torch.load(victim["checkpoint"])["iter"] + 1
         assert done == 2 and runner.env.env.common_step_counter == 2 * resumed.ppo.num_steps_per_env
 
+
+
+def test_blind_victim_is_trained_attacked_and_finetuned_end_to_end(tmp_path: Path) -> None:
+    """--env.obs.blind: the actor drops base linear velocity and the height scan, the critic keeps all."""
+    blind = EnvCfg(obs=ObsCfg(blind=True))
+    loco = train(LocomotionTask(device="cpu", num_envs=4, iterations=1, env=blind, log_dir=str(tmp_path / "l")))
+    assert loco["obs_dims"] == {"policy": 235 - 3 - 187, "critic": 259}
+    attack = train(AttackTask(device="cpu", num_envs=4, iterations=1, env=blind, victim=loco["checkpoint"],
+                              log_dir=str(tmp_path / "a")))
+    assert attack["obs_dims"]["adversary"] == 259  # the adversary sees the clean full observation
+    finetune = train(FinetuneTask(device="cpu", num_envs=4, iterations=1, victim=loco["checkpoint"],
+                                  adversary=attack["checkpoint"], log_dir=str(tmp_path / "f"),
+                                  env=EnvCfg(obs=ObsCfg(blind=True), terminations=TerminationCfg(stochastic=True))))
+    assert finetune["obs_dims"] == loco["obs_dims"] and finetune["termination_mode"] == "stochastic"
 
 # The README's extension example, verbatim.
 @dataclass
