@@ -13,12 +13,13 @@ def rate_limited_attack(
     noise_norm: float,
     value: wp.array2d(dtype=float),
 ):
-    """Move each attack value toward its target bound * clip(action, -1, 1) by at most rate * bound.
+    """Move the attack state `value` (force, command, noise; updated in place) toward its target
+    bound * clip(action, -1, 1).
 
-    value holds the attack state (force, command, noise) and is updated in place. Columns before
-    noise_start step independently. The noise block's target is first shrunk onto the L2 ball of
-    radius noise_norm, then the whole block steps along (target - value) by the largest fraction that
-    keeps every column within its cap: the result stays in the ball and no column outruns its rate.
+    Columns before noise_start step independently, by at most rate * bound each. The noise block is
+    one vector whose bound is its L2 norm: its target is shrunk onto the ball of radius noise_norm,
+    and the block steps toward it by at most rate * noise_norm in L2, so from zero the ball's surface
+    takes 1 / rate steps. A state inside the ball stays inside (the ball is convex).
     """
     e = wp.tid()
     n = actions.shape[1]
@@ -33,22 +34,16 @@ def rate_limited_attack(
     shrink = float(1.0)
     if wp.sqrt(sq) > noise_norm:
         shrink = noise_norm / wp.sqrt(sq)
+    dist_sq = float(0.0)
+    for i in range(noise_start, n):
+        d = shrink * bound[i] * wp.clamp(actions[e, i], -1.0, 1.0) - value[e, i]
+        dist_sq += d * d
     alpha = float(1.0)
+    if wp.sqrt(dist_sq) > rate * noise_norm:
+        alpha = rate * noise_norm / wp.sqrt(dist_sq)
     for i in range(noise_start, n):
-        d = wp.abs(shrink * bound[i] * wp.clamp(actions[e, i], -1.0, 1.0) - value[e, i])
-        if d > rate * bound[i]:
-            alpha = wp.min(alpha, rate * bound[i] / d)
-    sq = float(0.0)
-    for i in range(noise_start, n):
-        b = bound[i]
-        t = shrink * b * wp.clamp(actions[e, i], -1.0, 1.0)
-        v = wp.clamp(value[e, i] + alpha * (t - value[e, i]), -b, b)
-        value[e, i] = v
-        sq += v * v
-    if wp.sqrt(sq) > noise_norm:  # only when the state started outside the ball
-        k = noise_norm / wp.sqrt(sq)
-        for i in range(noise_start, n):
-            value[e, i] = value[e, i] * k
+        t = shrink * bound[i] * wp.clamp(actions[e, i], -1.0, 1.0)
+        value[e, i] = value[e, i] + alpha * (t - value[e, i])
 
 
 @wp.kernel
@@ -80,10 +75,11 @@ def inject_commands(
     attacked: wp.array(dtype=wp.bool),
     commands: wp.array(dtype=wp.vec3),
 ):
-    """Every `interval` policy steps of an episode (and at its start) the commands of attacked envs
-    become the adversary's malicious command."""
+    """Every `interval` policy steps of an episode the commands of attacked envs become the
+    adversary's malicious command. Not at step 0: a freshly reset env keeps its freshly sampled
+    command until the adversary, whose attack state restarts from zero, injects at step `interval`."""
     e = wp.tid()
-    if attacked[e] and episode_step[e] % interval == 0:
+    if attacked[e] and episode_step[e] > 0 and episode_step[e] % interval == 0:
         commands[e] = malicious[e]
 
 

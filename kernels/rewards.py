@@ -52,6 +52,9 @@ def rewards(
     tracking_sigma: float,
     base_height_target: float,
     air_time_target: float,
+    base_flat_level: int,
+    air_time_moving_only: int,
+    stumble_ratio: float,
     dt: float,
     only_positive: int,
     terms: wp.array2d(dtype=float),
@@ -59,6 +62,11 @@ def rewards(
 ):
     """terms[e, i] = weights[i] * dt * r_i (the order of REWARD_TERMS); total[e] is their sum,
     clipped at zero when only_positive (legged_gym's only_positive_rewards).
+
+    The forms that differ between warpadv.config.REWARD_SETS: base flat is (1 - g_z)^2 when base_flat_level,
+    else g_x^2 + g_y^2; air time counts only under a moving command (|c_xy| > 0.1) when air_time_moving_only;
+    a foot stumbles when |F_xy| > stumble_ratio * |F_z| (the sensor's sign of F depends on the contact's
+    shape order, hence |F_z|). Joint velocities and accelerations follow Table II's row labels.
 
     Joint rows of joint_q/joint_qd/joint_target start after the base free joint (7 coords, 6 dofs);
     kp/kd are per dof (6 + 12). Torques are the PD law clipped to the limits, as the actuators apply it.
@@ -74,9 +82,12 @@ def rewards(
     r[0] = wp.exp(-err_xy / tracking_sigma)
     r[1] = wp.exp(-(c[2] - w[2]) * (c[2] - w[2]) / tracking_sigma)
     r[2] = 1.0
-    r[3] = g[0] * g[0] + g[1] * g[1]
+    if base_flat_level != 0:
+        r[3] = (1.0 - g[2]) * (1.0 - g[2])
+    else:
+        r[3] = g[0] * g[0] + g[1] * g[1]
 
-    moving = float(c[0] * c[0] + c[1] * c[1] > 0.01)
+    moving = float(c[0] * c[0] + c[1] * c[1] > 0.01 or air_time_moving_only == 0)
     air = float(0.0)
     stumble = float(0.0)
     slide = float(0.0)
@@ -84,7 +95,7 @@ def rewards(
         if first_contact_air[e, f] > 0.0:
             air += first_contact_air[e, f] - air_time_target
         F = forces[e, FEET + f]
-        if wp.sqrt(F[0] * F[0] + F[1] * F[1]) > 5.0 * wp.abs(F[2]):
+        if wp.sqrt(F[0] * F[0] + F[1] * F[1]) > stumble_ratio * wp.abs(F[2]):
             stumble = 1.0
         vf = wp.spatial_top(body_qd[e * bodies_per_env + foot_body[f]])
         slide += wp.sqrt(vf[0] * vf[0] + vf[1] * vf[1]) * float(last_contact[e, f])

@@ -1,7 +1,9 @@
 """Evaluate policies: python scripts/evaluate.py {attack-success,min-push,tracking,stairs,sim2sim,export,report} ...
 
 Each subcommand writes its result as JSON under --out (report writes a whole folder) and prints where.
---victim and --adversary default to the shipped assets/policies/ checkpoints.
+--victim and --adversary default to the shipped assets/policies/ checkpoints. A victim may be any Go2 policy
+file (rsl-rl checkpoint, TorchScript or ONNX): --victim-spec says how it was trained (warpadv, legged_gym_go2,
+isaaclab_go2, or module:attribute of your own warpadv.victim_spec.VictimSpec).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from typing import Literal
 import tyro
 
 from warpadv import evaluate
-from warpadv.sim2sim import sim_to_sim
+from warpadv.sim2sim import SimTerrain, sim_to_sim
 from warpadv.adversarial import PRIVILEGED_BLOCKS, AttackCfg
 from warpadv.errors import run_cli
 from warpadv.export import export_policy
@@ -35,40 +37,45 @@ def _write(out: str, name: str, result: dict) -> str:
 def attack_success(victim: str | None = None, adversary: str | None = None, clean: bool = False, out: str = "eval",
                    device: Device = None, num_envs: int = 240, steps: int = 3000,
                    attack: AttackCfg = AttackCfg(), privileged: tuple[str, ...] = tuple(PRIVILEGED_BLOCKS),
-                   seed: int = 0) -> str:
+                   seed: int = 0, victim_spec: str = "warpadv") -> str:
     """Episode termination metric of the victim under the adversary (--clean: without one)."""
     adv = None if clean else resolve_policy_path(adversary, "adversary")
     return _write(out, "attack_success", evaluate.attack_success(
         resolve_policy_path(victim, "victim"), adv, num_envs, steps, resolve_device(device), attack, privileged,
-        seed=seed))
+        seed=seed, victim_spec=victim_spec))
 
 
 def min_push(victim: str | None = None, out: str = "eval", device: Device = None, num_envs: int = 240,
-             increment: float = 0.1, interval_s: float = 3.0, max_speed: float = 5.0, seed: int = 0) -> str:
+             increment: float = 0.1, interval_s: float = 3.0, max_speed: float = 5.0, seed: int = 0,
+             victim_spec: str = "warpadv") -> str:
     """Smallest push velocity that makes each robot fall (Table V)."""
     return _write(out, "min_push", evaluate.min_push_velocity(
         resolve_policy_path(victim, "victim"), num_envs, resolve_device(device), increment, interval_s, max_speed,
-        seed=seed))
+        seed=seed, victim_spec=victim_spec))
 
 
 def tracking(victim: str | None = None, out: str = "eval", device: Device = None, num_envs: int = 240,
-             steps: int = 1000, seed: int = 0) -> str:
+             steps: int = 1000, seed: int = 0, victim_spec: str = "warpadv") -> str:
     """Per-agent velocity tracking errors under random commands."""
     return _write(out, "tracking", evaluate.tracking_error(
-        resolve_policy_path(victim, "victim"), num_envs, steps, resolve_device(device), seed=seed))
+        resolve_policy_path(victim, "victim"), num_envs, steps, resolve_device(device), seed=seed,
+        victim_spec=victim_spec))
 
 
 def stairs(victim: str | None = None, out: str = "eval", device: Device = None, num_envs: int = 240,
-           terrain: str = "stairs_up", level: int = 6, time_limit_s: float = 20.0, seed: int = 0) -> str:
+           terrain: str = "stairs_up", level: int = 6, time_limit_s: float = 20.0, seed: int = 0,
+           victim_spec: str = "warpadv") -> str:
     """Stairs success rate, time to the top and hesitation at a constant 0.5 m/s forward command."""
     return _write(out, "stairs", evaluate.stairs(
         resolve_policy_path(victim, "victim"), num_envs, resolve_device(device), terrain, level,
-        time_limit_s=time_limit_s, seed=seed))
+        time_limit_s=time_limit_s, seed=seed, victim_spec=victim_spec))
 
 
-def sim2sim(exported: str, out: str = "eval", trials: int = 15, duration_s: float = 20.0, seed: int = 0) -> str:
-    """Falls of an exported TorchScript policy in plain MuJoCo under malicious commands."""
-    return _write(out, "sim_to_sim", sim_to_sim(exported, trials, duration_s, seed))
+def sim2sim(exported: str, out: str = "eval", trials: int = 15, duration_s: float = 20.0, seed: int = 0,
+            terrain: SimTerrain = "unseen", victim_spec: str = "warpadv") -> str:
+    """Falls of an exported policy (TorchScript or ONNX) in plain MuJoCo under malicious commands, on terrain unseen
+    in training (a heightfield of bumps and steps) or on flat ground."""
+    return _write(out, f"sim_to_sim_{terrain}", sim_to_sim(exported, trials, duration_s, seed, terrain, victim_spec))
 
 
 def export(victim: str | None = None, out: str = "eval/export") -> str:
@@ -77,10 +84,10 @@ def export(victim: str | None = None, out: str = "eval/export") -> str:
 
 
 def report(policies: dict[str, str], adversary: str | None = None, out: str = "eval/report", tiny: bool = False,
-           device: Device = None, budget: evaluate.Budget = evaluate.Budget()) -> str:
-    """All metrics for each named checkpoint (--policies baseline a.pt ours b.pt); writes JSON, PNGs, report.md.
+           device: Device = None, budget: evaluate.Budget = evaluate.Budget(), victim_spec: str = "warpadv") -> str:
+    """All metrics for each named victim file (--policies baseline a.pt ours b.pt); writes JSON, PNGs, report.md.
     --budget.* sizes the runs (--tiny overrides it with smoke-test sizes)."""
-    evaluate.report(policies, out, adversary, tiny, resolve_device(device), None if tiny else budget)
+    evaluate.report(policies, out, adversary, tiny, resolve_device(device), None if tiny else budget, victim_spec)
     return str(Path(out) / "report.md")
 
 

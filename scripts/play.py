@@ -1,5 +1,9 @@
 """Record a policy's rollout (optionally under attack) to an animated GIF:
-python scripts/play.py [--victim PT] [--adversary PT] [--out play.gif] [--terrain rough] [--steps 250]
+python scripts/play.py [--victim PT] [--victim-spec SPEC] [--adversary PT] [--robots N] [--out play.gif]
+                       [--terrain rough] [--steps 250]
+
+--robots N runs N robots side by side and keeps the one that falls first (the worst attack), cut at its
+fall. --victim may be any policy file a victim spec describes (warpadv.victim_spec).
 
 The Newton rollout's joint_q is replayed into a plain MuJoCo model (the same asset on the rollout's
 terrain tile) and drawn by MuJoCo's offscreen renderer, with the adversary's force on the base (red)
@@ -56,22 +60,29 @@ class Rollout:
     dt: float
 
 
-def record(victim: str, adversary: str | None, steps: int, device: str, terrain: str, level: int, seed: int) -> Rollout:
-    """Run one robot for `steps` policy steps, under the adversary when one is given."""
-    env, policy = evaluate.make_env(victim, 1, device, seed, proportions=evaluate.one_terrain(terrain), level=level)
+def record(victim: str, adversary: str | None, steps: int, device: str, terrain: str, level: int, seed: int,
+           victim_spec: str = "warpadv", robots: int = 1) -> Rollout:
+    """Run `robots` robots for `steps` policy steps, under the adversary when one is given, and keep the one
+    that falls first (robot 0 when none falls), up to its fall."""
+    env, policy = evaluate.make_env(victim, robots, device, seed, victim_spec,
+                                    proportions=evaluate.one_terrain(terrain), level=level)
     vec = env
     if adversary is not None:
         attack = Attack(AttackCfg(), env, seed=seed)
-        obs = TensorDict({"adversary": adversary_observation(env, tuple(PRIVILEGED_BLOCKS))}, batch_size=[1])
+        obs = TensorDict({"adversary": adversary_observation(env, tuple(PRIVILEGED_BLOCKS))}, batch_size=[robots])
         adv = load_frozen_policy(resolve_policy_path(adversary, "adversary"), obs, "adversary", attack.num_actions,
                                  "adversary")
         vec = FinetuneEnv(env, attack, adv, tuple(PRIVILEGED_BLOCKS))
-    rows = []
-    for _ in evaluate.rollout(vec, policy, steps):
-        command = torch.cat([env.commands[0, :2], env.commands.new_zeros(1)])
-        rows.append(torch.cat([env.joint_q[0], env.attack_force_b[0], command]).cpu().numpy())
-    rows = np.stack(rows).astype(np.float64)
-    boxes = env.tiles.boxes[int(env.env_tile[0])]
+    rows, dones = [], []
+    for done in evaluate.rollout(vec, policy, steps):
+        command = torch.cat([env.commands[:, :2], env.commands.new_zeros(robots, 1)], dim=1)
+        rows.append(torch.cat([env.joint_q, env.attack_force_b, command], dim=1))
+        dones.append(done)
+    rows, dones = torch.stack(rows).cpu().numpy().astype(np.float64), torch.stack(dones).cpu().numpy()  # (T, robots)
+    first_fall = np.where(dones.any(axis=0), dones.argmax(axis=0), steps)
+    worst = int(first_fall.argmin())
+    rows = rows[: max(int(first_fall[worst]), 1), worst]  # a fall step's row already shows the respawn
+    boxes = env.tiles.boxes[int(env.env_tile[worst])]
     return Rollout(rows[:, :19], rows[:, 19:22], rows[:, 22:25], boxes, env.step_dt)
 
 
@@ -146,10 +157,10 @@ def render_matplotlib(rollout: Rollout, width: int, height: int, stride: int) ->
 
 def play(victim: str | None = None, adversary: str | None = None, out: str = "play.gif", steps: int = 250,
          terrain: str = "rough", level: int = 2, device: Literal["cpu", "cuda"] | None = None, width: int = 480,
-         height: int = 360, stride: int = 2, seed: int = 0) -> str:
+         height: int = 360, stride: int = 2, seed: int = 0, victim_spec: str = "warpadv", robots: int = 1) -> str:
     """Record and render; returns the GIF path and says which renderer drew it."""
     rollout = record(str(resolve_policy_path(victim, "victim")), adversary, steps, resolve_device(device), terrain,
-                     level, seed)
+                     level, seed, victim_spec, robots)
     model = sim2sim.mujoco_model(rollout.boxes, width, height)
     gl = os.environ.get("MUJOCO_GL", "unset")
     try:

@@ -28,10 +28,9 @@ def main(argv: list[str]) -> int:
         print(f"error: unknown task '{name}': choose --task from {', '.join(TASKS)}", file=sys.stderr)
         return 2
     description = f"--task {name} (tasks: {', '.join(TASKS)}). " + (TASKS[name].__doc__ or "")
-    task = tyro.cli(TASKS[name], args=rest, description=description)
 
-    def body() -> None:
-        summary = train(task)
+    def body() -> None:  # a task's __post_init__ may reject a flag with a UserError: one line too
+        summary = train(tyro.cli(TASKS[name], args=rest, description=description))
         print(f"done: {summary['iterations']} iterations at {summary['env_steps_per_s']:.0f} env-steps/s, "
               f"summary in {summary['checkpoint'].rsplit('/', 1)[0]}/summary.json")
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from statistics import mean
 from typing import ClassVar
 
 from warpadv.adversarial import PRIVILEGED_BLOCKS, AttackCfg
@@ -26,15 +28,27 @@ class RNDCfg:
                 "state_normalization": self.state_normalization}
 
 
+def plateau_change(values: Sequence[float], window: int) -> float | None:
+    """|mean of the last `window` values - mean of the `window` before them|, or None while fewer
+    than 2 * window values exist."""
+    if len(values) < 2 * window:
+        return None
+    return abs(mean(values[-window:]) - mean(values[-2 * window : -window]))
+
+
 @dataclass
 class AttackTask(LocomotionTask):
     """Stage II: train an adversary that makes a frozen locomotion policy fall."""
 
     name: ClassVar[str] = "attack"
 
-    iterations: int = 500
+    iterations: int = 8000
+    """The paper's Stage II length; training stops earlier once the termination metric plateaus."""
     victim: str | None = None
     """Victim checkpoint; defaults to the shipped assets/policies/locomotion.pt."""
+    victim_spec: str = "warpadv"
+    """How the victim was trained (warpadv.victim_spec): warpadv, legged_gym_go2, isaaclab_go2, or module:attribute
+    of your own VictimSpec. The env runs its robot (gains, default pose, action scale, control rate)."""
     attack: AttackCfg = field(default_factory=AttackCfg)
     lambda_term: float = 10.0
     """Reward for each termination the adversary causes (the paper leaves the value open)."""
@@ -48,6 +62,48 @@ class AttackTask(LocomotionTask):
     contact_forces: bool = True
     force_only: bool = False
     """The paper's weakened ablation: perturbation force only (within the force bound)."""
+    memory: str = "none"
+    """The adversary's memory (warpadv/memory.py): none (an MLP), gru (a GRU actor and critic, hidden
+    state reset where an episode ends) or history:K (the current observation plus the 48 proprioceptive
+    and privileged columns of the K-1 previous steps). A finetune's --memory must match its --adversary."""
+    shi: bool = False
+    """Shi et al.'s adversary: no privileged observations and no RND (overrides --privileged and --rnd).
+    Shi's hand-made auxiliary rewards are not used: its reward is lambda_term * 1[termination], as ours."""
+    plateau_window: int = 500
+    """Plateau stop: iterations per window (rounded down to whole --ppo.save-interval chunks, at least one)."""
+    plateau_tolerance: float = 0.02
+    """Plateau stop: the largest change of the windowed mean of /termination/episode_metric that counts as flat."""
+    plateau_min_iterations: int = 1000
+    """Plateau stop: never before this iteration."""
+
+    def __post_init__(self) -> None:
+        from warpadv.memory import history_length
+        from warpadv.victim_spec import resolve_spec
+
+        super().__post_init__()
+        history_length(self.memory)  # a bad --memory fails here, in one line
+        self.env = resolve_spec(self.victim_spec).env_cfg(self.env)  # so does an unknown --victim-spec
+        if self.shi:
+            self.privileged = self.rnd = False
+        self._metric_history: list[float] = []  # /termination/episode_metric, one sample per chunk
+
+    def stop_reason(self, runner) -> str | None:
+        """Called after every chunk of save_interval iterations: a reason to stop once the episode
+        termination metric has plateaued (the paper trains Stage II "to convergence"), else None."""
+        self._metric_history.append(float(runner.env.env.episode_termination_metric))  # one sync a chunk
+        window = max(self.plateau_window // self.ppo.save_interval, 1)
+        change = plateau_change(self._metric_history, window)
+        it = runner.current_learning_iteration
+        if change is None:
+            return None
+        if runner.logger.writer is not None:
+            runner.logger.writer.add_scalar("/termination/plateau_change", change, it)
+        if it < self.plateau_min_iterations or change > self.plateau_tolerance:
+            return None
+        recent = mean(self._metric_history[-window:])
+        return (f"/termination/episode_metric plateaued at {recent:.3f}: its mean over the last "
+                f"{window * self.ppo.save_interval} iterations moved by {change:.4f} <= {self.plateau_tolerance} "
+                f"(iteration {it})")
 
     def privileged_blocks(self) -> tuple[str, ...]:
         if not self.privileged:
@@ -61,16 +117,24 @@ class AttackTask(LocomotionTask):
 
     def make_env(self, device: str, num_envs: int):
         from warpadv.adversarial import Attack, AttackEnv
-        from warpadv.policy import load_frozen_policy, resolve_policy_path
+        from warpadv.policy import resolve_policy_path
+        from warpadv.victim import VictimPolicy, check_victim
 
-        victim_path = resolve_policy_path(self.victim, "victim")
+        victim_file = check_victim(resolve_policy_path(self.victim, "victim"), self.victim_spec, self.env.obs)
         base = super().make_env(device, num_envs)
         attack = Attack(self.attack_cfg(), base, seed=self.seed)
-        victim = load_frozen_policy(victim_path, base.get_observations(), "policy", base.num_actions, "victim")
-        return AttackEnv(base, attack, victim, self.privileged_blocks(), self.lambda_term)
+        victim = VictimPolicy(victim_file, base.cfg.obs, base._policy_columns(), device)
+        return AttackEnv(base, attack, victim, self.privileged_blocks(), self.lambda_term, rnd=self.rnd,
+                         memory=self.memory)
 
     def runner_cfg(self, env) -> dict:
+        from warpadv.memory import GRU_CFG
+
         groups = {"actor": ["adversary"], "critic": ["adversary"]}
         if self.rnd:
             groups["rnd_state"] = ["rnd_state"]
-        return self.ppo.runner_cfg(groups, rnd_cfg=self.rnd_cfg.rnd_cfg() if self.rnd else None)
+        cfg = self.ppo.runner_cfg(groups, rnd_cfg=self.rnd_cfg.rnd_cfg() if self.rnd else None)
+        if self.memory == "gru":  # rsl-rl stores the hidden states and resets them on dones (PPO.process_env_step)
+            for net in ("actor", "critic"):
+                cfg[net] |= {"class_name": "RNNModel", **GRU_CFG}
+        return cfg

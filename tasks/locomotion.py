@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import ClassVar, Literal
 
-from warpadv.config import EnvCfg
+from warpadv.config import EnvCfg, RewardSet
 
 
 @dataclass
@@ -30,6 +30,13 @@ class PPOCfg:
     max_grad_norm: float = 1.0
     desired_kl: float = 0.01
     schedule: str = "adaptive"
+    fast_update: bool = True
+    """warpadv.ppo.FastPPO's update: no host sync per minibatch (off: rsl-rl-lib's own update)."""
+    cuda_graph: bool = False
+    """With fast_update on cuda: each minibatch step replays one captured CUDA graph (off until
+    tests/test_ppo.py's cuda test has passed on a GPU)."""
+    tf32: bool = False
+    """With fast_update on cuda: TF32 matmuls, for the whole process."""
 
     def actor_cfg(self) -> dict:
         return {
@@ -52,7 +59,11 @@ class PPOCfg:
             "critic": {"class_name": "MLPModel", "hidden_dims": list(self.critic_hidden),
                        "activation": self.activation, "obs_normalization": self.obs_normalization},
             "algorithm": {
-                "class_name": algorithm_class,
+                # FastPPO is rsl-rl's PPO with the fast update; CaTPPO builds on it and takes the same flags.
+                "class_name": "warpadv.ppo:FastPPO" if algorithm_class == "PPO" else algorithm_class,
+                "fast_update": self.fast_update,
+                "cuda_graph": self.cuda_graph,
+                "tf32": self.tf32,
                 "learning_rate": self.learning_rate,
                 "num_learning_epochs": self.num_learning_epochs,
                 "num_mini_batches": self.num_mini_batches,
@@ -89,6 +100,14 @@ class LocomotionTask:
     """Stop at the first checkpoint after this many minutes of training (None: run all iterations)."""
     env: EnvCfg = field(default_factory=EnvCfg)
     ppo: PPOCfg = field(default_factory=PPOCfg)
+    reward_weights: RewardSet = "tuned"
+    """Table II's reward set (warpadv.config.REWARD_SETS): ours, which walks (benchmarks/FINDINGS.md,
+    finding 6), or the paper's. It fills every --env.rewards field left unset; one given explicitly wins.
+    Stage III must use its victim's set (Eq. 5)."""
+
+    def __post_init__(self) -> None:
+        # Resolved here, so task.json records the weights that train; a copy, since callers may share an EnvCfg.
+        self.env = replace(self.env, rewards=self.env.rewards.resolve(self.reward_weights))
 
     def default_num_envs(self, device: str) -> int:
         return 4096 if device.startswith("cuda") else 16
@@ -103,3 +122,7 @@ class LocomotionTask:
 
     def prepare_runner(self, runner) -> None:
         """Hook between restoring --resume and training (Stage III loads the victim here)."""
+
+    def stop_reason(self, runner) -> str | None:
+        """Called between chunks of save_interval iterations: a reason to stop training early, or None."""
+        return None

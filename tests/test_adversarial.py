@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 import torch
 from tensordict import TensorDict
 
-from warpadv.adversarial import Attack, AttackCfg, AttackEnv, adversary_observation
+from warpadv.adversarial import PRIVILEGED_BLOCKS, Attack, AttackCfg, AttackEnv, adversary_observation
 from warpadv.config import EnvCfg
 from warpadv.env import Go2Env
 from warpadv.kernels.contact import NUM_PRIVILEGED
+from warpadv.tasks import AttackTask, FinetuneTask
+from warpadv.tasks.attack import plateau_change
 
 
 def quiet_cfg() -> EnvCfg:
@@ -41,13 +45,14 @@ def test_privileged_features_on_a_scripted_scene() -> None:
     assert env.privileged[:, :4].min() >= 5 * env.step_dt
 
 
-def make_attack_env(fraction: float, action_std: float = 0.0, **cfg) -> AttackEnv:
+def make_attack_env(fraction: float, action_std: float = 0.0, privileged: tuple[str, ...] = tuple(PRIVILEGED_BLOCKS),
+                    rnd: bool = True, **cfg) -> AttackEnv:
     """8 envs; the victim holds the default pose, or acts like an untrained policy (Gaussian actions)."""
     env = Go2Env(quiet_cfg(), num_envs=8, device="cpu", seed=1)
     attack = Attack(AttackCfg(attacked_fraction=fraction, **cfg), env, seed=0)
     g = torch.Generator().manual_seed(0)
     victim = lambda obs: action_std * torch.randn(obs.batch_size[0], 12, generator=g)  # noqa: E731
-    return AttackEnv(env, attack, victim, ("air_time", "thigh_shank_contact", "contact_forces"), 10.0)
+    return AttackEnv(env, attack, victim, privileged, 10.0, rnd=rnd)
 
 
 def test_max_force_topples_more_than_no_force() -> None:
@@ -96,3 +101,77 @@ def test_a_fall_is_rewarded_a_diverged_world_is_not() -> None:
     _, reward, dones, _ = adv.step(torch.zeros(8, 3))
     assert dones[0] == dones[1] == 1
     assert reward[0] == adv.lambda_term and reward[1] == 0.0 and (reward[2:] == 0).all()
+
+
+@pytest.mark.parametrize("privileged, rnd, width", [
+    (tuple(PRIVILEGED_BLOCKS), True, 72), (("air_time", "contact_forces"), True, 64), ((), True, 48), ((), False, None),
+])
+def test_rnd_state_holds_only_the_privileged_blocks_the_adversary_sees(privileged, rnd, width) -> None:
+    adv = make_attack_env(1.0, privileged=privileged, rnd=rnd, command=False, observation=False)
+    obs = adv.get_observations()
+    assert adv.summary()["rnd_state_dim"] == width
+    if width is None:
+        assert "rnd_state" not in obs.keys()
+        return
+    assert obs["rnd_state"].shape[1] == width
+    torch.testing.assert_close(obs["rnd_state"][:, :48], adv.env.obs_clean[:, :48])
+    torch.testing.assert_close(obs["rnd_state"][:, 48:], obs["adversary"][:, 235:])  # the same blocks, same order
+
+
+def test_a_reset_env_gets_a_fresh_command_then_the_post_reset_malicious_one() -> None:
+    """A freshly reset attacked env runs a freshly sampled command until the adversary's next
+    injection, which carries the malicious command built after the reset (from zero)."""
+    adv = make_attack_env(1.0, force=False, observation=False, command_interval_s=0.1)  # inject every 5 steps
+    interval, env = adv.attack.command_interval, adv.env
+    for _ in range(3 * interval):
+        adv.step(torch.ones(8, 3))  # malicious command ramps toward +0.5 on every axis
+    before_reset = adv.attack.malicious.clone()
+    assert (before_reset[0] > 0.2).all() and (env.commands[0] > 0).all()
+    mask = torch.zeros(8, dtype=torch.bool)
+    mask[0] = True
+    env.reset(mask)
+    assert not torch.equal(env.commands[0], before_reset[0])  # not the pre-reset malicious command
+    assert adv.attack.value[0].abs().max() == 0
+    fresh = env.commands[0].clone()
+    for _ in range(interval - 1):
+        adv.step(-torch.ones(8, 3))  # the adversary now pushes toward -0.5
+        torch.testing.assert_close(env.commands[0], fresh)  # held until the next injection
+    adv.step(-torch.ones(8, 3))
+    assert int(env.episode_step[0]) == interval
+    torch.testing.assert_close(env.commands[0], adv.attack.malicious[0])
+    assert (env.commands[0] < 0).all()  # built after the reset, not left over from before it
+
+
+def test_plateau_change_compares_the_last_window_with_the_one_before() -> None:
+    assert plateau_change([0.1, 0.2, 0.3], window=2) is None  # fewer than two windows
+    assert plateau_change([0.0, 0.1, 0.5, 0.7], window=2) == pytest.approx(0.55)
+    assert plateau_change([9.0, 0.7, 0.72, 0.69, 0.71], window=2) == pytest.approx(0.01)
+
+
+def _runner(metric: float, it: int) -> SimpleNamespace:
+    env = SimpleNamespace(env=SimpleNamespace(episode_termination_metric=torch.tensor(metric)))
+    return SimpleNamespace(env=env, current_learning_iteration=it, logger=SimpleNamespace(writer=None))
+
+
+def test_attack_stops_on_a_plateau_of_the_termination_metric_and_finetune_never_does() -> None:
+    task = AttackTask(plateau_window=100, plateau_tolerance=0.02, plateau_min_iterations=300)
+    task.ppo.save_interval = 50  # two samples a window
+    rising = [0.1, 0.3, 0.5, 0.6, 0.7, 0.72]
+    reasons = [task.stop_reason(_runner(m, 50 * (i + 1))) for i, m in enumerate(rising)]
+    assert reasons == [None] * 6  # too few samples, then still rising (the last window moved by 0.16)
+    assert task.stop_reason(_runner(0.71, 350)) is None  # (0.72, 0.71) against (0.6, 0.7): moved by 0.065
+    assert task.stop_reason(_runner(0.70, 400)) is not None  # (0.71, 0.70) against (0.7, 0.72): 0.005
+    reason = task.stop_reason(_runner(0.70, 450))
+    assert "/termination/episode_metric plateaued at 0.70" in reason and "iteration 450" in reason
+    early = AttackTask(plateau_window=50, plateau_tolerance=1.0, plateau_min_iterations=1000)
+    assert [early.stop_reason(_runner(0.5, i)) for i in (50, 100)] == [None, None]  # before the minimum
+    finetune = FinetuneTask(plateau_window=50, plateau_tolerance=1.0, plateau_min_iterations=0)
+    assert [finetune.stop_reason(_runner(0.5, i)) for i in (50, 100, 150)] == [None] * 3
+
+
+def test_shi_preset_is_shis_adversary_and_finetune_scheme() -> None:
+    shi = AttackTask(shi=True)
+    assert shi.privileged_blocks() == () and not shi.rnd
+    assert AttackTask().rnd and AttackTask().privileged_blocks() == tuple(PRIVILEGED_BLOCKS)
+    finetune = FinetuneTask(shi=True)
+    assert finetune.naive and finetune.privileged_blocks() == () and not FinetuneTask().naive

@@ -86,16 +86,36 @@ def scripted_torchscript(path: Path, value: float) -> Path:
 def test_min_push_standing_robot_falls_at_the_first_large_push_only():
     r = ev.min_push_velocity(constant(0.0), num_envs=4, increment=5.0, interval_s=1.0, max_speed=5.0, level=0,
                              randomize=False)
-    # No robot falls unpushed in the first interval (that would score 0); a 5 m/s shove topples all.
-    assert r["per_agent"] == [5.0] * 4
-    assert r["survived"] == 0
-    assert r["min_push_velocity"] == {"mean": 5.0, "std": 0.0}
+    # No robot falls unpushed in the first interval; a 5 m/s shove topples all.
+    assert r["per_agent"] == [5.0] * 4 and r["per_agent_outcome"] == ["fell"] * 4
+    assert (r["fell"], r["fell_unpushed"], r["censored"], r["censored_share"]) == (4, 0, 0, 0.0)
+    assert r["min_push_velocity"] == r["min_push_velocity_with_censored"] == {"mean": 5.0, "std": 0.0}
     json.dumps(r)
 
 
-def test_min_push_rejects_a_non_positive_increment():
+def test_min_push_a_robot_that_falls_before_the_first_push_is_no_push_result():
+    # Actions of +5 fold the legs: every robot ends in a base/hip contact within the first (unpushed) second.
+    r = ev.min_push_velocity(constant(5.0), num_envs=3, increment=1.0, interval_s=1.0, max_speed=1.0, level=0,
+                             randomize=False)
+    assert (r["fell"], r["fell_unpushed"], r["censored"], r["censored_share"]) == (0, 3, 0, None)
+    assert r["per_agent"] == [None] * 3 and r["per_agent_outcome"] == ["fell unpushed"] * 3
+    assert r["min_push_velocity"]["mean"] is None and r["min_push_velocity_with_censored"]["mean"] is None
+
+
+def test_min_push_a_robot_that_never_falls_is_censored_at_the_largest_push():
+    r = ev.min_push_velocity(constant(0.0), num_envs=3, increment=0.1, interval_s=0.5, max_speed=0.2, level=0,
+                             randomize=False)
+    # 0.1 and 0.2 m/s nudges do not topple a standing Go2: all are censored at 0.2, none is a push result.
+    assert (r["fell"], r["fell_unpushed"], r["censored"], r["censored_share"]) == (0, 0, 3, 1.0)
+    assert r["censored_at"] == pytest.approx(0.2) and r["per_agent_outcome"] == ["censored"] * 3
+    assert r["min_push_velocity"]["mean"] is None
+    assert r["min_push_velocity_with_censored"]["mean"] == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("increment, max_speed", [(0.0, 5.0), (1.0, 0.5)])
+def test_min_push_rejects_a_non_positive_or_oversized_increment(increment, max_speed):
     with pytest.raises(UserError, match="increment"):
-        ev.min_push_velocity(constant(0.0), increment=0.0)
+        ev.min_push_velocity(constant(0.0), increment=increment, max_speed=max_speed)
 
 
 def test_tracking_error_of_a_standing_robot_is_the_command_itself():
@@ -114,13 +134,54 @@ def test_stairs_a_standing_robot_hesitates_the_whole_time_and_never_tops():
     assert r["step_height"] == pytest.approx(0.15)
 
 
+def test_termination_counter_hand_computed():
+    c = ev.TerminationCounter(2, "cpu")
+    none = torch.zeros(2, 2, dtype=torch.int32)
+    no = torch.zeros(2, dtype=torch.bool)
+    # Step 0: env 0 ends by both terms. Step 1: no reset. Step 2: env 0 ends by term 1, env 1 times out.
+    c.add(torch.tensor([[1, 1], [0, 0]], dtype=torch.int32), torch.tensor([True, False]), no)
+    c.add(torch.tensor([[0, 1], [0, 0]], dtype=torch.int32), no, no)  # a term without a reset is not counted
+    c.add(torch.tensor([[0, 1], [0, 0]], dtype=torch.int32), torch.tensor([True, True]), torch.tensor([False, True]))
+    r = c.result()
+    assert (r["steps"], r["episodes"]) == (3, 3)
+    assert r["episode_termination_metric"] == pytest.approx(3 / 3) and r["fall_rate"] == pytest.approx(2 / 3)
+    assert r["per_term"] == {"orientation": pytest.approx(1 / 3), "contact": pytest.approx(2 / 3)}
+    # IsaacLab's count, held over the step without a reset: (2, 2, 1) and with time-outs (2, 2, 2).
+    assert r["count_per_step"] == pytest.approx(5 / 3) and r["count_per_step_with_time_out"] == pytest.approx(2.0)
+    assert r["terminations_per_step"] == pytest.approx(1.0)
+    assert r["terminations_per_step_with_time_out"] == pytest.approx(4 / 3)
+    assert r["reset_step_fraction"] == pytest.approx(2 / 3)
+    assert r["terminations_per_step"] == pytest.approx(r["episode_termination_metric"] * r["episodes_per_step"])
+    c.add(none, no, no)
+    assert c.result()["count_per_step"] == pytest.approx((5 + 1) / 4)
+
+
+def test_env_logs_isaaclab_count_per_step_held_between_resets():
+    # Env 0 folds its legs and falls again and again; env 1 stands and times out every 0.4 s.
+    env, _ = ev.make_env(constant(0.0), 2, "cpu", 0, level=0, episode_s=0.4, randomize=False)
+    policy = lambda obs: torch.tensor([5.0, 0.0])[:, None].expand(2, 12)  # noqa: E731
+    counter = ev.TerminationCounter(2, "cpu")
+    obs, resets, quiet = env.get_observations(), 0, 0
+    for _ in range(40):
+        obs, _, done, extras = env.step(policy(obs))
+        counter.add(env.terminated_by * (env.non_finite == 0)[:, None], done.bool(), extras["time_outs"].bool())
+        log = extras["log"]
+        resets, quiet = resets + bool(done.any()), quiet + (not done.any())
+        assert float(log["/termination/count_per_step"]) == float(counter.held[0])
+        assert float(log["/termination/count_per_step_with_time_out"]) == float(counter.held[1])
+    assert resets and quiet  # both kinds of step were seen
+    assert float(counter.held_sum[1]) > float(counter.held_sum[0]) > 0  # terms fired and some episodes timed out
+
+
 def test_attack_success_counts_terminations_per_finished_episode():
     # Actions of +5 fold the legs: every episode ends in a base/hip contact long before its 2 s time-out.
     r = ev.attack_success(constant(5.0), None, num_envs=2, steps=60, episode_s=2.0, randomize=False)
-    assert r["episodes"] >= 4
+    assert r["episodes"] >= 4 and r["num_envs"] == 2
     assert r["fall_rate"] == 1.0
     assert r["per_term"]["contact"] == 1.0
     assert r["episode_termination_metric"] == pytest.approx(sum(r["per_term"].values()))
+    assert r["terminations_per_step"] == pytest.approx(r["episode_termination_metric"] * r["episodes"] / 60)
+    assert r["count_per_step"] == r["count_per_step_with_time_out"] > 0  # no episode lasts to its time-out
 
 
 def test_attack_success_runs_a_checkpoint_adversary_against_a_checkpoint_victim(victim, adversary):
@@ -155,10 +216,13 @@ def test_mujoco_observation_matches_the_env_observation():
     np.testing.assert_allclose(obs, env.obs_clean[0].numpy(), atol=2e-4)
 
 
-def test_sim_to_sim_scripted_policies_stand_or_fall(tmp_path):
-    standing = sim2sim.sim_to_sim(scripted_torchscript(tmp_path / "zero.pt", 0.0), trials=2, duration_s=2.0)
-    assert standing["falls"] == 0 and standing["fall_time_s"] == [None, None]
-    folding = sim2sim.sim_to_sim(scripted_torchscript(tmp_path / "fold.pt", 5.0), trials=2, duration_s=2.0)
+@pytest.mark.parametrize("terrain", sim2sim.SIM_TERRAINS)
+def test_sim_to_sim_scripted_policies_stand_or_fall(tmp_path, terrain):
+    standing = sim2sim.sim_to_sim(scripted_torchscript(tmp_path / "zero.pt", 0.0), trials=2, duration_s=2.0,
+                                  terrain=terrain)
+    assert standing["falls"] == 0 and standing["fall_time_s"] == [None, None] and standing["terrain"] == terrain
+    folding = sim2sim.sim_to_sim(scripted_torchscript(tmp_path / "fold.pt", 5.0), trials=2, duration_s=2.0,
+                                 terrain=terrain)
     assert folding["falls"] == 2 and all(0.0 < t < 2.0 for t in folding["fall_time_s"])
 
 
@@ -220,13 +284,26 @@ def test_play_fallback_frames_follow_the_base_without_gl():
     assert np.abs(frames[0].astype(float) - frames[-1]).mean() > 0.1
 
 
-def test_report_builds_with_tiny_settings(victim, tmp_path):
+def test_report_builds_with_tiny_settings(victim, tmp_path, capsys):
     results = ev.report({"tiny_victim": victim}, tmp_path, tiny=True)
-    assert set(results["tiny_victim"]) == {"attack_clean", "min_push", "tracking", "stairs", "sim_to_sim"}
+    metrics = {"attack_clean", "min_push", "tracking", "stairs", "sim_to_sim_unseen", "sim_to_sim_flat"}
+    assert set(results["tiny_victim"]) == metrics
+    progress = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[tiny_victim] ")]
+    assert len(progress) == len(metrics)  # a line per metric as it finishes
     saved = json.loads((tmp_path / "results.json").read_text())
-    assert saved["results"]["tiny_victim"]["sim_to_sim"]["trials"] == ev.TINY.sim2sim_trials
+    assert saved["complete"] and saved["results"]["tiny_victim"]["sim_to_sim_flat"]["trials"] == ev.TINY.sim2sim_trials
     for png in ("tracking.png", "summary.png"):
         assert Image.open(tmp_path / png).size[0] > 100
     md = (tmp_path / "report.md").read_text()
-    assert "tiny_victim" in md and "9 / 15" in md and "2 / 15" in md
+    assert "tiny_victim" in md and "not transcribed" not in md
+    for paper in ("9 / 15", "2 / 15", "0.88", "1.25", "1.125 ± 0.014", "2.417 ± 0.066"):  # Tables IV, V, Sec. IV-D
+        assert paper in md
+    assert "Termination count per step" in md and "never-fallen counted at the largest push" in md
     assert (tmp_path / "export" / "tiny_victim" / "policy.pt").is_file()
+
+
+def test_report_saves_each_finished_policy_before_the_next(victim, tmp_path):
+    with pytest.raises(UserError):
+        ev.report({"first": victim, "missing": tmp_path / "missing.pt"}, tmp_path, tiny=True)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert list(saved["results"]) == ["first"] and not saved["complete"]

@@ -118,16 +118,13 @@ def rate_step(actions, bound, rate, noise_start, noise_norm, value):
 def rate_ref(actions, bound, rate, noise_start, noise_norm, value):
     target = bound * np.clip(actions, -1, 1)
     v = np.clip(value + np.clip(target - value, -rate * bound, rate * bound), -bound, bound)
-    # Noise block: target shrunk onto the ball, then one common step fraction within every cap.
+    # Noise block: target shrunk onto the ball, then one step of at most rate * noise_norm in L2.
     t = target[:, noise_start:]
     tn = np.linalg.norm(t, axis=1, keepdims=True)
     t = t * np.where(tn > noise_norm, noise_norm / np.maximum(tn, 1e-30), 1.0)
-    d = np.abs(t - value[:, noise_start:])
-    cap = rate * bound[noise_start:]
-    alpha = np.min(np.where(d > cap, cap / np.maximum(d, 1e-30), 1.0), axis=1, keepdims=True)
-    w = np.clip(value[:, noise_start:] + alpha * (t - value[:, noise_start:]), -bound[noise_start:], bound[noise_start:])
-    wn = np.linalg.norm(w, axis=1, keepdims=True)
-    v[:, noise_start:] = w * np.where(wn > noise_norm, noise_norm / np.maximum(wn, 1e-30), 1.0)
+    d = t - value[:, noise_start:]
+    dn = np.linalg.norm(d, axis=1, keepdims=True)
+    v[:, noise_start:] = value[:, noise_start:] + d * np.minimum(1.0, rate * noise_norm / np.maximum(dn, 1e-30))
     return v
 
 
@@ -137,18 +134,20 @@ def test_rate_limited_attack_matches_reference(noise_norm):
     bound = attack_bounds()
     actions = rng.normal(scale=1.5, size=(E, N_ATTACK))
     value = rng.uniform(-1, 1, (E, N_ATTACK)) * bound
-    value[:, NOISE_START:] *= 0.1
-    value[::5] *= 3.0  # state left outside the bound (e.g. after a bound change) is clipped back
+    value[:, NOISE_START:] *= 0.1 * min(noise_norm, 1.0)  # inside the ball
+    value[::5, :NOISE_START] *= 3.0  # force/command left outside the bound (a bound change) is clipped back
     got = rate_step(actions, bound, 0.2, NOISE_START, noise_norm, value)
     ref = rate_ref(actions, bound, 0.2, NOISE_START, noise_norm, value)
     np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
-    assert np.all(np.abs(got) <= bound * (1 + 1e-6))
+    assert np.all(np.abs(got[:, :NOISE_START]) <= bound[:NOISE_START] * (1 + 1e-6))
     if noise_norm < 1:  # the target shrink must have been active for some envs
         target = bound[NOISE_START:] * np.clip(actions[:, NOISE_START:], -1, 1)
         assert np.any(np.linalg.norm(target, axis=1) > noise_norm)
 
 
 def test_rate_limited_attack_invariants_over_many_steps():
+    """Force and command: each column moves at most rate * bound a step. Noise: the vector stays in
+    the ball and moves at most rate * noise_norm in L2 a step (not per column)."""
     rng = np.random.default_rng(24)
     bound = attack_bounds()
     rate, noise_norm = 0.1, 0.5
@@ -157,24 +156,32 @@ def test_rate_limited_attack_invariants_over_many_steps():
     for _ in range(40):
         actions = rng.normal(scale=2.0, size=(E, N_ATTACK))
         new = rate_step(actions, bound, rate, NOISE_START, noise_norm, value)
-        # Every column, noise included: each step moves at most rate * bound, and never past the bound.
-        assert np.all(np.abs(new - value) <= rate * bound + tol)
-        assert np.all(np.abs(new) <= bound + tol)
+        f = slice(0, NOISE_START)
+        assert np.all(np.abs(new - value)[:, f] <= rate * bound[f] + tol[f])
+        assert np.all(np.abs(new[:, f]) <= bound[f] + tol[f])
+        noise_step = np.linalg.norm(new[:, NOISE_START:] - value[:, NOISE_START:], axis=1)
+        assert np.all(noise_step <= rate * noise_norm * (1 + 1e-5))
         assert np.all(np.linalg.norm(new[:, NOISE_START:], axis=1) <= noise_norm * (1 + 1e-5))
         value = new
     assert np.any(np.abs(value[:, :NOISE_START]) > 0.5 * bound[:NOISE_START])  # it did move
 
 
-def test_rate_limited_attack_rate_cap_on_every_column_without_projection():
-    """With a noise ball too large to bind, the noise block obeys the same per-step cap."""
-    rng = np.random.default_rng(25)
+def test_rate_limited_attack_noise_reaches_the_sphere_in_one_over_rate_steps():
+    """The paper's values: L2 bound 0.1, cap 0.05 x 0.1 = 0.005 a step, so from zero a target on the
+    sphere takes 20 steps (a per-column cap would let 10 columns get there in about 7)."""
+    rng = np.random.default_rng(29)
     bound = attack_bounds()
+    bound[NOISE_START:] = 0.1
+    actions = rng.choice([-1.0, 1.0], size=(E, N_ATTACK))  # target 0.1 * sign: outside, shrunk onto the sphere
+    target = 0.1 * actions[:, NOISE_START:] / np.linalg.norm(actions[:, NOISE_START:], axis=1, keepdims=True)
     value = np.zeros((E, N_ATTACK), np.float32)
-    for _ in range(15):
-        new = rate_step(rng.normal(scale=2.0, size=(E, N_ATTACK)), bound, 0.15, NOISE_START, 100.0, value)
-        assert np.all(np.abs(new - value) <= 0.15 * bound + 1e-5 * bound + 1e-6)
-        assert np.all(np.abs(new) <= bound * (1 + 1e-6))
+    for k in range(1, 21):
+        new = rate_step(actions, bound, 0.05, NOISE_START, 0.1, value)
+        step = np.linalg.norm(new[:, NOISE_START:] - value[:, NOISE_START:], axis=1)
+        np.testing.assert_allclose(step, 0.005, rtol=1e-4)
+        np.testing.assert_allclose(np.linalg.norm(new[:, NOISE_START:], axis=1), 0.005 * k, rtol=1e-4)
         value = new
+    np.testing.assert_allclose(value[:, NOISE_START:], target, rtol=1e-4, atol=1e-7)
 
 
 def test_rate_limited_attack_converges_to_constant_target():
@@ -216,7 +223,7 @@ def test_split_attack(force_col, command_col):
 # ---------------------------------------------------------------------------------------------
 
 
-def test_inject_commands_at_start_and_every_interval_for_attacked_envs():
+def test_inject_commands_every_interval_for_attacked_envs_not_at_episode_start():
     rng = np.random.default_rng(27)
     steps = np.array([0, 1, 9, 10, 11, 20, 25, 100, 0, 3] * 3)
     attacked = np.arange(len(steps)) % 7 != 3
@@ -225,10 +232,10 @@ def test_inject_commands_at_start_and_every_interval_for_attacked_envs():
     cmd = to_wp(cmd0, wp.vec3)
     launch(inject_commands, len(steps), [to_wp(malicious, wp.vec3), to_wp(steps, int), 10,
                                          wp.array(attacked, dtype=wp.bool, device="cpu"), cmd])
-    hit = (steps % 10 == 0) & attacked
+    hit = (steps % 10 == 0) & (steps > 0) & attacked  # step 0 keeps the freshly sampled command
     assert (steps[~attacked] % 10 == 0).any()  # an unattacked env at an interval step keeps its command
     np.testing.assert_array_equal(cmd.numpy(), np.where(hit[:, None], malicious, cmd0))
-    assert hit.any() and (~hit).any()
+    assert hit.any() and (~hit).any() and ((steps == 0) & attacked).any()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,15 +1,22 @@
-"""Tests for kernels/contact.py, rewards.py, terminations.py and stochastic_termination.py."""
+"""Tests for kernels/contact.py, rewards.py (and the reward sets), terminations.py and stochastic_termination.py."""
+
+import dataclasses
 
 import numpy as np
 import pytest
+import tyro
 import warp as wp
 
 from kernel_refs import launch, quat_rotate, quat_rotate_inv, random_quat, terrain_height_ref, to_wp
 from warpadv.kernels.contact import BASE, CALVES, FEET, HIPS, NUM_PRIVILEGED, NUM_SENSED, THIGHS
 from warpadv.kernels.contact import feet_air_time, privileged_features
+from warpadv.config import REWARD_SETS, EnvCfg, RewardCfg
+from warpadv.errors import UserError
 from warpadv.kernels.rewards import REWARD_TERMS, rewards
 from warpadv.kernels.stochastic_termination import termination_probability
 from warpadv.kernels.terminations import quarantine_diverged, terminations
+from warpadv.tasks import AttackTask, FinetuneTask, LocomotionTask
+from warpadv.train import _jsonable
 
 wp.init()
 
@@ -113,6 +120,7 @@ def reward_inputs(rng):
     cmd[: E // 4, :2] *= 0.05  # standing commands: |c_xy| < 0.1, air-time reward off
     forces = random_forces(rng)
     forces[::3, FEET + 1, :2] *= 50.0  # stumbling feet
+    forces[1::3, FEET + 2, :2] = 4.0 * np.abs(forces[1::3, FEET + 2, 2:]) * [0.6, 0.8]  # stumble at ratio 3, not 5
     first = np.where(rng.random((E, 4)) < 0.4, rng.uniform(0.05, 1.0, (E, 4)), 0.0)
     base_pos = np.column_stack([rng.uniform(-2.5, 2.5, (E, 2)), rng.uniform(0.2, 0.5, E)])
     base_pos[-3:, :2] = 5.0  # off the height grid
@@ -143,18 +151,27 @@ def reward_inputs(rng):
     )
 
 
-def rewards_ref(d, weights):
-    """The 14 raw terms r_i per legged_gym / Isaac Lab, then weights * dt * r."""
+def reward_forms(reward_set):
+    """The kernel's form parameters of a named set of REWARD_SETS."""
+    s = REWARD_SETS[reward_set]
+    return dict(base_flat_form=s["base_flat_form"], stumble_ratio=s["stumble_ratio"],
+                air_time_moving_only=s["air_time_moving_only"])
+
+
+def rewards_ref(d, weights, forms):
+    """The 14 raw terms r_i per legged_gym / Isaac Lab, or Table II's forms, then weights * dt * r.
+    Joint velocities and accelerations follow Table II's row labels, not its formulas."""
     p = d["params"]
     v, w, g, c = d["lin"], d["ang"], d["grav"], d["cmd"]
     qd = d["joint_qd"][:, 6:]
     tau = d["kp"][:, 6:] * (d["target"][:, 7:] - d["joint_q"][:, 7:]) - d["kd"][:, 6:] * qd
     tau = np.clip(tau, -d["torque_limit"], d["torque_limit"])
     first = d["first"]
-    moving = np.linalg.norm(c[:, :2], axis=1) > 0.1
+    moving = (np.linalg.norm(c[:, :2], axis=1) > 0.1) | (not forms["air_time_moving_only"])
     air = np.sum((first - p["air_time_target"]) * (first > 0), axis=1) * moving
     F = d["forces"][:, FEET : FEET + 4]
-    stumble = np.any(np.linalg.norm(F[..., :2], axis=-1) > 5 * np.abs(F[..., 2]), axis=1)
+    stumble = np.any(np.linalg.norm(F[..., :2], axis=-1) > forms["stumble_ratio"] * np.abs(F[..., 2]), axis=1)
+    flat = (1 - g[:, 2]) ** 2 if forms["base_flat_form"] == "level" else g[:, 0] ** 2 + g[:, 1] ** 2
     foot_v = d["body_qd"].reshape(E, BPE, 6)[:, FOOT_BODY, :2]
     slide = np.sum(np.linalg.norm(foot_v, axis=-1) * d["last_contact"], axis=1)
     b = d["base_pos"]
@@ -164,12 +181,12 @@ def rewards_ref(d, weights):
             np.exp(-np.sum((c[:, :2] - v[:, :2]) ** 2, axis=1) / p["tracking_sigma"]),
             np.exp(-((c[:, 2] - w[:, 2]) ** 2) / p["tracking_sigma"]),
             np.ones(E),
-            g[:, 0] ** 2 + g[:, 1] ** 2,
+            flat,
             air,
             v[:, 2] ** 2,
             w[:, 0] ** 2 + w[:, 1] ** 2,
-            np.sum(((qd - d["last_qd"]) / p["dt"]) ** 2, axis=1),
-            np.sum(qd**2, axis=1),
+            np.sum(((qd - d["last_qd"]) / p["dt"]) ** 2, axis=1),  # joint accelerations
+            np.sum(qd**2, axis=1),  # joint velocities
             np.sum(tau**2, axis=1),
             (b[:, 2] - h - p["base_height_target"]) ** 2,
             np.sum((d["actions"] - d["last_actions"]) ** 2, axis=1),
@@ -180,7 +197,7 @@ def rewards_ref(d, weights):
     return r * weights * p["dt"]
 
 
-def run_rewards(d, weights, only_positive):
+def run_rewards(d, weights, only_positive, forms):
     p = d["params"]
     terms = wp.zeros((E, len(REWARD_TERMS)), dtype=float, device="cpu")
     total = wp.zeros(E, dtype=float, device="cpu")
@@ -215,6 +232,9 @@ def run_rewards(d, weights, only_positive):
             p["tracking_sigma"],
             p["base_height_target"],
             p["air_time_target"],
+            int(forms["base_flat_form"] == "level"),
+            int(forms["air_time_moving_only"]),
+            forms["stumble_ratio"],
             p["dt"],
             only_positive,
             terms,
@@ -224,16 +244,15 @@ def run_rewards(d, weights, only_positive):
     return terms.numpy(), total.numpy()
 
 
-# legged_gym-like weights: rewards positive, penalties negative, big enough to push totals below 0.
-WEIGHTS = np.array([1.0, 0.5, 4.5, -5.0, 1.0, -2.0, -0.05, -2.5e-7, -1e-3, -2e-4, -30.0, -0.01, -1.0, -0.5])
-
-
+@pytest.mark.parametrize("reward_set", REWARD_SETS)
 @pytest.mark.parametrize("only_positive", [0, 1])
-def test_rewards_term_by_term(only_positive):
+def test_rewards_term_by_term(only_positive, reward_set):
     rng = np.random.default_rng(12)
     d = reward_inputs(rng)
-    terms, total = run_rewards(d, WEIGHTS, only_positive)
-    ref = rewards_ref(d, WEIGHTS)
+    forms = reward_forms(reward_set)
+    weights = np.array([REWARD_SETS[reward_set][name] for name in REWARD_TERMS])  # totals of both signs here
+    terms, total = run_rewards(d, weights, only_positive, forms)
+    ref = rewards_ref(d, weights, forms)
     for i, name in enumerate(REWARD_TERMS):
         np.testing.assert_allclose(terms[:, i], ref[:, i], rtol=2e-5, atol=1e-7, err_msg=name)
         assert np.any(ref[:, i] != 0), name  # every term is exercised
@@ -243,17 +262,115 @@ def test_rewards_term_by_term(only_positive):
     np.testing.assert_allclose(total, expect, rtol=1e-5, atol=1e-6)
 
 
-def test_rewards_unit_weights_isolate_each_term():
+@pytest.mark.parametrize("reward_set", REWARD_SETS)
+def test_rewards_unit_weights_isolate_each_term(reward_set):
     """One weight at a time equal to 1: only that column is non-zero and equals dt * r_i."""
     rng = np.random.default_rng(13)
     d = reward_inputs(rng)
+    forms = reward_forms(reward_set)
     for i, name in enumerate(REWARD_TERMS):
         w = np.zeros(len(REWARD_TERMS))
         w[i] = 1.0
-        terms, total = run_rewards(d, w, 0)
-        ref = rewards_ref(d, w)
+        terms, total = run_rewards(d, w, 0, forms)
+        ref = rewards_ref(d, w, forms)
         np.testing.assert_allclose(terms, ref, rtol=2e-5, atol=1e-7, err_msg=name)
         np.testing.assert_allclose(total, ref[:, i], rtol=2e-5, atol=1e-7, err_msg=name)
+
+
+def test_reward_forms_by_hand():
+    """An upright base, one foot pushing sideways at 4 |F_z| and a touch-down after 0.3 s under a standing
+    command: Table II's forms pay (1 - g_z)^2 = 4, a stumble and the air time; ours pay none of them."""
+    d = reward_inputs(np.random.default_rng(16))
+    d["grav"][0], d["cmd"][0], d["first"][0] = [0.0, 0.0, -1.0], [0.0, 0.0, 0.5], [0.3, 0.0, 0.0, 0.0]
+    d["forces"][0, FEET : FEET + 4] = [[4.0, 0.0, 1.0], [0.0, 0.0, 10.0], [0.0, 0.0, 10.0], [0.0, 0.0, 10.0]]
+    w = np.array([name in ("base_flat", "feet_air_time", "feet_stumble") for name in REWARD_TERMS], float)
+    cols = [REWARD_TERMS.index(name) for name in ("base_flat", "feet_air_time", "feet_stumble")]
+    dt = d["params"]["dt"]
+    paper, _ = run_rewards(d, w, 0, reward_forms("paper"))
+    tuned, _ = run_rewards(d, w, 0, reward_forms("tuned"))
+    np.testing.assert_allclose(paper[0, cols], [4.0 * dt, (0.3 - 0.5) * dt, dt], rtol=1e-6)
+    np.testing.assert_allclose(tuned[0, cols], 0.0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# reward sets (warpadv.config.REWARD_SETS) and the task's --reward-weights
+# ---------------------------------------------------------------------------------------------
+
+# Table II and its note, written out here independently of REWARD_SETS.
+TABLE_II = dict(
+    tracking_lin_vel=2.5, tracking_ang_vel=0.75, alive=0.2, base_flat=0.1, feet_air_time=1.0, lin_vel_z=-2.0,
+    ang_vel_xy=-0.05, joint_acc=-5e-7, joint_vel=-5e-3, torques=-2.5e-5, base_height=-5.0, action_rate=-0.05,
+    feet_stumble=-0.5, feet_slide=-0.1, base_flat_form="level", stumble_ratio=3.0, air_time_moving_only=False,
+)
+# The tuned set: the RewardCfg defaults before the sets existed (finding 6).
+TUNED = dict(
+    tracking_lin_vel=1.5, tracking_ang_vel=0.75, alive=0.25, base_flat=-1.0, feet_air_time=0.01, lin_vel_z=-2.0,
+    ang_vel_xy=-0.05, joint_acc=-2.5e-7, joint_vel=-1e-4, torques=-2e-4, base_height=-2.0, action_rate=-0.01,
+    feet_stumble=-0.1, feet_slide=-0.1, base_flat_form="tilt", stumble_ratio=5.0, air_time_moving_only=True,
+)
+OURS = dict(tracking_sigma=0.25, base_height_target=0.32, air_time_target=0.5, only_positive=True)  # both sets
+
+
+def reward_fields(cfg):
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+
+
+@pytest.mark.parametrize("reward_set, expected", [("paper", TABLE_II), ("tuned", TUNED)])
+def test_reward_sets_resolve_exactly(reward_set, expected):
+    assert reward_fields(RewardCfg().resolve(reward_set)) == {**expected, **OURS}
+    assert set(REWARD_SETS[reward_set]) == {f.name for f in dataclasses.fields(RewardCfg) if f.default is None}
+
+
+@pytest.mark.parametrize("task_cls", [LocomotionTask, AttackTask, FinetuneTask])
+def test_reward_weights_flag_picks_the_set(task_cls):
+    tuned = tyro.cli(task_cls, args=[])
+    paper = tyro.cli(task_cls, args=["--reward-weights", "paper"])
+    assert reward_fields(tuned.env.rewards) == {**TUNED, **OURS}
+    assert reward_fields(paper.env.rewards) == {**TABLE_II, **OURS}
+    assert paper.reward_weights == "paper"
+    assert _jsonable(paper)["env"]["rewards"] == {**TABLE_II, **OURS}  # what train.py writes to task.json
+    if task_cls is FinetuneTask:  # its own env default keeps its stochastic terminations
+        assert paper.env.terminations.stochastic
+
+
+def test_explicit_reward_flag_wins_over_the_set():
+    """Even a value equal to the other set's: a flag is never told apart from a default by its value."""
+    task = tyro.cli(LocomotionTask, args=["--reward-weights", "paper", "--env.rewards.feet-air-time", "0.01",
+                                          "--env.rewards.base-flat-form", "tilt", "--env.rewards.alive", "2.0"])
+    assert reward_fields(task.env.rewards) == {**TABLE_II, **OURS, "feet_air_time": 0.01, "base_flat_form": "tilt",
+                                               "alive": 2.0}
+
+
+def test_reward_set_fills_a_task_env_without_changing_it():
+    """The README's GentleTask way (EnvCfg(rewards=RewardCfg(feet_air_time=2.0))), shared by two tasks."""
+    shared = EnvCfg(rewards=RewardCfg(feet_air_time=2.0))
+    paper = LocomotionTask(env=shared, reward_weights="paper")
+    tuned = LocomotionTask(env=shared)
+    assert reward_fields(paper.env.rewards) == {**TABLE_II, **OURS, "feet_air_time": 2.0}
+    assert reward_fields(tuned.env.rewards) == {**TUNED, **OURS, "feet_air_time": 2.0}
+    assert shared.rewards.alive is None and dataclasses.replace(paper).env.rewards == paper.env.rewards
+
+
+@pytest.mark.parametrize("reward_set", REWARD_SETS)
+def test_env_launches_the_rewards_with_its_sets_forms(reward_set):
+    """Go2Env's launch: the set's weights, base-flat form and dt reach the kernel (EnvCfg() resolves to tuned)."""
+    import torch
+
+    from warpadv.env import Go2Env
+
+    cfg = EnvCfg() if reward_set == "tuned" else EnvCfg(rewards=RewardCfg().resolve(reward_set))
+    env = Go2Env(cfg, 2, device="cpu", seed=0)
+    env.step(torch.zeros(2, 12))
+    w, dt, g = REWARD_SETS[reward_set], env.step_dt, env.gravity_b.numpy().astype(float)
+    flat = (1 - g[:, 2]) ** 2 if w["base_flat_form"] == "level" else g[:, 0] ** 2 + g[:, 1] ** 2
+    terms = env.reward_terms.numpy()
+    np.testing.assert_allclose(terms[:, REWARD_TERMS.index("alive")], w["alive"] * dt, rtol=1e-6)
+    np.testing.assert_allclose(terms[:, REWARD_TERMS.index("base_flat")], w["base_flat"] * dt * flat, rtol=1e-4)
+
+
+def test_unknown_reward_set_is_one_line():
+    with pytest.raises(UserError, match="unknown reward set 'papr': pass --reward-weights tuned or paper"):
+        LocomotionTask(reward_weights="papr")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,15 +1,19 @@
-"""CaT PPO: the termination probability discounts the return exactly as Eq. 5 in GAE form says."""
+"""CaT PPO: the termination probability discounts the return exactly as Eq. 5 in GAE form says.
+FastPPO: one sync-free update gives rsl-rl-lib's parameters, optimizer state and learning rate."""
 
 from __future__ import annotations
 
+from itertools import chain
 from types import SimpleNamespace
 
 import pytest
 import torch
 from tensordict import TensorDict
 
+from rsl_rl.algorithms import PPO
+
 from warpadv.tasks import PPOCfg
-from warpadv.ppo import CaTPPO, discounted_returns
+from warpadv.ppo import LR_MAX, LR_MIN, CaTPPO, FastPPO, adapt_learning_rate, discounted_returns
 
 
 def col(*v: float) -> torch.Tensor:
@@ -75,3 +79,180 @@ def test_probability_lowers_the_return_of_positive_rewards(p: float) -> None:
     v = torch.zeros(4, 1, 1)
     ret, _ = discounted_returns(r, v, torch.zeros_like(r), torch.full_like(r, p), torch.zeros(1, 1), 1.0, 1.0)
     assert ret[0].item() == pytest.approx(sum((1 - p) ** k for k in range(4)))
+
+
+# ---- FastPPO against rsl-rl-lib's own update, on the same data and seed ----------------------------
+
+N_ENVS, N_STEPS = 8, 4
+RND = {"weight": 1.0, "learning_rate": 1e-3, "num_outputs": 4, "predictor_hidden_dims": [8],
+       "target_hidden_dims": [8], "state_normalization": True}
+
+
+def _obs(g: torch.Generator) -> TensorDict:
+    return TensorDict({"policy": torch.randn(N_ENVS, 5, generator=g), "critic": torch.randn(N_ENVS, 7, generator=g),
+                       "rnd_state": torch.randn(N_ENVS, 3, generator=g)}, batch_size=[N_ENVS])
+
+
+def _algorithm(algorithm_class: str, fast_update: bool = True, rnd: bool = False, device: str = "cpu", **ppo):
+    """Built by rsl-rl's own construct_algorithm, from PPOCfg.runner_cfg, with seed-fixed weights."""
+    groups = {"actor": ["policy"], "critic": ["critic"], **({"rnd_state": ["rnd_state"]} if rnd else {})}
+    sizes = {"num_steps_per_env": N_STEPS, "actor_hidden": (8,), "critic_hidden": (8,), "num_mini_batches": 2,
+             "num_learning_epochs": 3}
+    cfg = PPOCfg(**{**sizes, **ppo}, fast_update=fast_update).runner_cfg(
+        groups, algorithm_class=algorithm_class, rnd_cfg=dict(RND) if rnd else None)
+    cfg["multi_gpu"] = None
+    if algorithm_class == "PPO" and not fast_update:
+        cfg["algorithm"] = {k: v for k, v in cfg["algorithm"].items() if k not in ("fast_update", "cuda_graph", "tf32")}
+        cfg["algorithm"]["class_name"] = "PPO"  # rsl-rl-lib's own class, not FastPPO with its update kept
+    env = SimpleNamespace(num_envs=N_ENVS, num_actions=2, unwrapped=SimpleNamespace(step_dt=0.02))
+    torch.manual_seed(0)
+    return PPO.construct_algorithm(_obs(torch.Generator().manual_seed(0)).to(device), env, cfg, device)
+
+
+def _rollout_and_update(alg) -> dict:
+    g = torch.Generator().manual_seed(1)
+    torch.manual_seed(1)  # the actions' samples
+    for _ in range(N_STEPS):
+        obs = _obs(g).to(alg.device)
+        alg.act(obs)
+        rewards, dones = torch.randn(N_ENVS, generator=g), (torch.rand(N_ENVS, generator=g) < 0.2).float()
+        extras = {"termination_prob": torch.rand(N_ENVS, generator=g),
+                  "time_outs": (torch.rand(N_ENVS, generator=g) < 0.1).float()}
+        alg.process_env_step(obs, rewards.to(alg.device), dones.to(alg.device), extras)
+    alg.compute_returns(_obs(g).to(alg.device))
+    torch.manual_seed(2)  # the minibatch permutation
+    return alg.update()
+
+
+def _assert_same_state(fast, stock) -> None:
+    models = [(fast.actor, stock.actor), (fast.critic, stock.critic)]
+    optimizers = [(fast.optimizer, stock.optimizer)]
+    if stock.rnd:
+        models.append((fast.rnd, stock.rnd))
+        optimizers.append((fast.rnd.optimizer, stock.rnd.optimizer))
+    for a, b in models:
+        sd_a, sd_b = a.state_dict(), b.state_dict()
+        assert sd_a.keys() == sd_b.keys()
+        for k in sd_a:
+            torch.testing.assert_close(sd_a[k], sd_b[k], rtol=1e-5, atol=1e-6, msg=k)
+    for a, b in optimizers:
+        params_a, params_b = (chain(*(g["params"] for g in o.param_groups)) for o in (a, b))
+        for p_a, p_b in zip(params_a, params_b):
+            s_a, s_b = a.state[p_a], b.state[p_b]
+            assert float(s_a["step"]) == float(s_b["step"]) > 0
+            torch.testing.assert_close(s_a["exp_avg"], s_b["exp_avg"], rtol=1e-5, atol=1e-7)
+            torch.testing.assert_close(s_a["exp_avg_sq"], s_b["exp_avg_sq"], rtol=1e-5, atol=1e-9)
+        assert float(a.param_groups[0]["lr"]) == pytest.approx(b.param_groups[0]["lr"], rel=1e-6)
+    assert isinstance(fast.learning_rate, float)
+    assert fast.learning_rate == stock.learning_rate  # the same rule, in float64
+
+
+def _trained_pair(fast_class: str, stock_class: str, rnd: bool = False, **ppo):
+    fast, stock = _algorithm(fast_class, rnd=rnd, **ppo), _algorithm(stock_class, fast_update=False, rnd=rnd, **ppo)
+    assert fast.fast_update and not getattr(stock, "fast_update", False)  # stock: rsl-rl's update
+    for a, b in zip(fast.actor.parameters(), stock.actor.parameters()):
+        assert torch.equal(a, b)
+    return fast, _rollout_and_update(fast), stock, _rollout_and_update(stock)
+
+
+@pytest.mark.parametrize("desired_kl, moves", [(1e-2, "up"), (1e-7, "down")])
+def test_fast_update_matches_rsl_rl_ppo(desired_kl: float, moves: str) -> None:
+    """Six minibatches of adaptive KL: lr 1e-3 rises (kl below desired / 2) or falls (kl above 2 desired)."""
+    fast, fast_losses, stock, stock_losses = _trained_pair("PPO", "PPO", desired_kl=desired_kl)
+    assert type(fast) is FastPPO and type(stock) is PPO
+    assert (fast.learning_rate > 1e-3) if moves == "up" else (fast.learning_rate < 1e-3)
+    _assert_same_state(fast, stock)
+    assert fast_losses.keys() == stock_losses.keys() == {"value", "surrogate", "entropy"}
+    for k in stock_losses:
+        assert fast_losses[k] == pytest.approx(stock_losses[k], rel=1e-5, abs=1e-7)
+
+
+def test_fast_update_matches_rsl_rl_with_rnd() -> None:
+    fast, fast_losses, stock, stock_losses = _trained_pair("PPO", "PPO", rnd=True)
+    _assert_same_state(fast, stock)
+    assert fast_losses["rnd"] == pytest.approx(stock_losses["rnd"], rel=1e-5)
+
+
+def test_fast_cat_ppo_matches_cat_returns_through_rsl_rl_update() -> None:
+    fast, _, stock, _ = _trained_pair("warpadv.ppo:CaTPPO", "warpadv.ppo:CaTPPO")
+    assert type(fast) is type(stock) is CaTPPO and not stock.fast_update
+    torch.testing.assert_close(fast.termination_prob, stock.termination_prob)
+    _assert_same_state(fast, stock)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="the CUDA graph needs a GPU")
+def test_cuda_graph_update_matches_eager_and_rsl_rl() -> None:
+    """Three eager minibatches, then the captured graph; twice, so the second update only replays."""
+    graph, eager, stock = (_algorithm("PPO", fast_update=fast, rnd=True, device="cuda", cuda_graph=captured)
+                           for fast, captured in ((True, True), (True, False), (False, False)))
+    assert graph.use_cuda_graph and not eager.use_cuda_graph
+    for _ in range(2):
+        for alg in (graph, eager, stock):
+            _rollout_and_update(alg)
+        assert graph._graph is not None
+        _assert_same_state(graph, stock)
+        _assert_same_state(graph, eager)
+
+
+def test_adaptive_rule_is_rsl_rls_including_its_clamps() -> None:
+    def rsl_rl(lr: float, kl: torch.Tensor, desired: float) -> float:  # rsl_rl/algorithms/ppo.py, verbatim
+        if kl > desired * 2.0:
+            lr = max(1e-5, lr / 1.5)
+        elif kl < desired / 2.0 and kl > 0.0:
+            lr = min(1e-2, lr * 1.5)
+        return lr
+
+    desired = 0.01
+    for lr in (LR_MIN, 1.2e-5, 1e-3, 8e-3, LR_MAX):
+        for kl in (0.0, 1e-4, 0.004, 0.005, 0.01, 0.02, 0.021, 1.0):
+            got = adapt_learning_rate(torch.tensor(lr, dtype=torch.float64), torch.tensor(kl), desired).item()
+            assert got == rsl_rl(lr, torch.tensor(kl), desired), (lr, kl)  # a float32 kl, as rsl-rl compares it
+
+
+def test_fast_update_reads_the_host_once_per_update_not_per_minibatch(monkeypatch) -> None:
+    def host_reads(minibatches: int) -> int:
+        alg = _algorithm("PPO", rnd=True, num_mini_batches=minibatches, num_learning_epochs=2)
+        count = [0]
+        for name in ("item", "tolist", "cpu", "numpy", "__bool__", "__float__", "__int__"):
+            original = getattr(torch.Tensor, name)
+
+            def counted(self, *args, _original=original, **kwargs):
+                count[0] += 1
+                return _original(self, *args, **kwargs)
+
+            monkeypatch.setattr(torch.Tensor, name, counted)
+        _rollout_and_update(alg)
+        monkeypatch.undo()
+        return count[0]
+
+    assert host_reads(1) == host_reads(4)
+
+
+def test_checkpoints_keep_rsl_rls_format_both_ways() -> None:
+    fast, _, stock, _ = _trained_pair("PPO", "PPO", rnd=True)
+    saved = fast.save()
+    group = saved["optimizer_state_dict"]["param_groups"][0]
+    assert isinstance(group["lr"], float) and not group["fused"] and not group["capturable"]
+    stock.load(saved, None, strict=True)  # a fast run resumes under rsl-rl's update
+    _assert_same_state(fast, stock)
+    fast.load(stock.save(), None, strict=True)  # and back: fused steps with the device lr again
+    assert fast.optimizer.param_groups[0]["fused"] and fast.optimizer.param_groups[0]["lr"] is fast._optimizer_lr
+    assert isinstance(fast.learning_rate, float) and float(fast._optimizer_lr) == pytest.approx(fast.learning_rate)
+    std = fast.actor.obs_normalizer._std
+    _rollout_and_update(fast)
+    assert fast.actor.obs_normalizer._std is std  # a captured graph reads this storage
+    torch.testing.assert_close(std, fast.actor.obs_normalizer._var.sqrt())
+
+
+def test_no_fast_update_flag_gives_rsl_rls_update() -> None:
+    import tyro
+
+    from warpadv.tasks import LocomotionTask
+
+    cfg = tyro.cli(LocomotionTask, args=["--ppo.no-fast-update"]).ppo.runner_cfg({"actor": ["policy"]})["algorithm"]
+    assert cfg["class_name"] == "warpadv.ppo:FastPPO" and cfg["fast_update"] is False
+    kept, stock = _algorithm("warpadv.ppo:FastPPO", fast_update=False), _algorithm("PPO", fast_update=False)
+    assert not kept.fast_update and not kept.optimizer.param_groups[0]["fused"]
+    assert _rollout_and_update(kept) == _rollout_and_update(stock)
+    for a, b in zip(kept.actor.state_dict().values(), stock.actor.state_dict().values()):
+        assert torch.equal(a, b)

@@ -1,12 +1,20 @@
-"""DeferredLogger must record exactly the episodes rsl-rl-lib's Logger records, in the same order."""
+"""DeferredLogger must record exactly the episodes rsl-rl-lib's Logger records, in the same order;
+Runner's checkpoints carry the training state in a file that rsl-rl's own runner reads."""
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
+from rsl_rl.env import VecEnv
+from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils.logger import Logger
+from tensordict import TensorDict
 
-from warpadv.runner import DeferredLogger
+from warpadv.config import EnvCfg
+from warpadv.runner import DeferredLogger, Runner
+from warpadv.tasks import PPOCfg
 
 
 def _logger(cls, num_envs: int, rnd: bool):
@@ -39,3 +47,43 @@ def test_deferred_logger_matches_the_stock_logger(rnd: bool) -> None:
         torch.testing.assert_close(deferred.cur_reward_sum, stock.cur_reward_sum)
         torch.testing.assert_close(deferred.cur_episode_length, stock.cur_episode_length)
     assert len(deferred.ep_extras) == len(stock.ep_extras) == 15
+
+
+class _StandInEnv(VecEnv):
+    """The few attributes that the runner and warpadv/checkpoint.py read, without a simulator."""
+
+    num_envs, num_actions, max_episode_length, device = 3, 2, 8, "cpu"
+
+    def __init__(self):
+        self.cfg = EnvCfg()
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
+        self.terrain_type, self.terrain_level = torch.tensor([0, 2, 4]), torch.tensor([3, 5, 1])
+        self.common_step_counter, self.c_max = 7, torch.tensor([0.5, 50.0])
+
+    def get_observations(self) -> TensorDict:
+        return TensorDict({"policy": torch.randn(self.num_envs, 4)}, batch_size=[self.num_envs])
+
+    def step(self, actions):
+        self.common_step_counter += 1
+        return self.get_observations(), torch.randn(self.num_envs), torch.zeros(self.num_envs), {}
+
+
+def test_runner_checkpoints_carry_the_training_state_and_rsl_rl_reads_them(tmp_path) -> None:
+    cfg = PPOCfg(num_steps_per_env=4, save_interval=1, actor_hidden=(8,), critic_hidden=(8,), num_mini_batches=1,
+                 num_learning_epochs=1).runner_cfg({"actor": ["policy"], "critic": ["policy"]})
+    runner = Runner(_StandInEnv(), cfg, log_dir=str(tmp_path), meta={"task": "stand_in", "reward_weights": "tuned"})
+    runner.learn(2)
+    runner.current_learning_iteration += 1
+    runner.learn(1)  # a second chunk, as train._learn runs them
+    runner.logger.close()
+    events = [p for p in tmp_path.iterdir() if p.name.startswith("events.out.tfevents")]
+    assert len(events) == 1  # one writer for the run, not one per chunk
+    assert sorted(p.name for p in tmp_path.glob("model_*")) == ["model_0.pt", "model_1.pt", "model_2.pt"]  # no .tmp
+    stock = OnPolicyRunner(_StandInEnv(), copy.deepcopy(cfg), log_dir=None)
+    infos = stock.load(str(tmp_path / "model_2.pt"))
+    assert stock.current_learning_iteration == 2
+    assert infos["task"] == "stand_in" and infos["reward_weights"] == "tuned"
+    assert infos["obs_groups"] == {"actor": ["policy"], "critic": ["policy"]}
+    state = infos["env_state"]
+    assert state["terrain_level"].tolist() == [3, 5, 1] and state["terrain_type"].tolist() == [0, 2, 4]
+    assert state["common_step_counter"] == 7 + 3 * 4 and state["c_max"].tolist() == [0.5, 50.0]

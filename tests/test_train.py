@@ -7,7 +7,6 @@ import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 from typing import ClassVar
 
 import pytest
@@ -46,11 +45,12 @@ def test_locomotion_summary(victim: dict) -> None:
     assert any(p.name.startswith("events.out.tfevents") for p in ckpt.parent.iterdir())
 
 
-def test_resume_continues_the_iteration_count(victim: dict, tmp_path: Path) -> None:
+def test_resume_continues_the_iteration_count(victim: dict, tmp_path: Path, capsys) -> None:
     summary = train(LocomotionTask(device="cpu", num_envs=4, iterations=1, resume=victim["checkpoint"],
                                    log_dir=str(tmp_path)))
-    # rsl-rl numbers iterations from the checkpoint's own index on: 1 more iteration ends at index 1
-    assert summary["start_iteration"] == 1 and Path(summary["checkpoint"]).name == "model_1.pt"
+    # the checkpoint's "iter" is the last iteration it finished (1): the resume goes on with 2
+    assert summary["start_iteration"] == 2 and Path(summary["checkpoint"]).name == "model_2.pt"
+    assert "terrain curriculum of its 4 envs restored" in capsys.readouterr().out
     before = torch.load(victim["checkpoint"], weights_only=False)["actor_state_dict"]["mlp.0.weight"]
     after = torch.load(summary["checkpoint"], weights_only=False)["actor_state_dict"]["mlp.0.weight"]
     assert not torch.equal(before, after)
@@ -71,7 +71,7 @@ def test_attack_summary(adversary: dict) -> None:
 def test_attack_ablation_flags_shape_the_adversary(victim: dict, tmp_path: Path) -> None:
     summary = train(AttackTask(device="cpu", num_envs=4, iterations=1, victim=victim["checkpoint"],
                                log_dir=str(tmp_path), force_only=True, privileged=False, rnd=False))
-    assert summary["obs_dims"] == {"adversary": 235, "rnd_state": 72} and summary["action_dim"] == 3
+    assert summary["obs_dims"] == {"adversary": 235} and summary["action_dim"] == 3  # no RND: no rnd_state
     blocks = AttackTask(air_time=False, contact_forces=False).privileged_blocks()
     assert blocks == ("thigh_shank_contact",)
 
@@ -80,20 +80,13 @@ def test_attack_ablation_flags_shape_the_adversary(victim: dict, tmp_path: Path)
 def test_finetune(victim: dict, adversary: dict, tmp_path: Path, naive: bool) -> None:
     summary = train(FinetuneTask(device="cpu", num_envs=4, iterations=2, victim=victim["checkpoint"],
                                  adversary=adversary["checkpoint"], log_dir=str(tmp_path), naive=naive))
-    assert summary["start_iteration"] == 1  # resumed from the victim's Stage I checkpoint
+    assert summary["start_iteration"] == 2  # goes on from the victim's last Stage I iteration (1)
     if naive:
         assert summary["termination_mode"] == "hard"
     else:
         assert summary["termination_mode"] == "stochastic"
         assert summary["p_max_start"] == 0.05 and summary["p_max_end"] == pytest.approx(0.4)
-        # A resumed finetune continues the curriculum: its step counter starts at the iterations done.
-        resumed = FinetuneTask(victim=victim["checkpoint"], resume=summary["checkpoint"])
-        restored = torch.load(summary["checkpoint"])["iter"]  # train() restores --resume before the hook
-        runner = SimpleNamespace(current_learning_iteration=restored,
-                                 env=SimpleNamespace(env=SimpleNamespace(common_step_counter=0)))
-        resumed.prepare_runner(runner)
-        done = restored - torch.load(victim["checkpoint"])["iter"] + 1
-        assert done == 2 and runner.env.env.common_step_counter == 2 * resumed.ppo.num_steps_per_env
+        # a resumed finetune's p_max and c_max: tests/test_resume.py
 
 
 

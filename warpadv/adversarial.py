@@ -12,10 +12,12 @@ import warp as wp
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from .checkpoint import infos, load_checkpoint
 from .env import Go2Env
 from .kernels import attacks, observations
 from .kernels.observations import NUM_OBS, NUM_PROPRIO
-from .policy import act
+from .memory import ObservationHistory, history_length, recorded_memory, reset_hidden
+from .policy import act, load_frozen_policy
 
 # Privileged feature blocks (columns of Go2Env.privileged) that the adversary can be denied.
 PRIVILEGED_BLOCKS = {"air_time": slice(0, 4), "thigh_shank_contact": slice(4, 12), "contact_forces": slice(12, 24)}
@@ -35,9 +37,10 @@ class AttackCfg:
     command_bound: float = 0.5
     command_interval_s: float = 1.0
     noise_norm: float = 0.1
-    """Bound on the L2 norm of the whole noise vector (each entry is also bounded by it)."""
+    """Bound on the L2 norm of the whole noise vector."""
     rate: float = 0.05
-    """Per policy step, each attack value moves by at most rate x its bound."""
+    """Per policy step, each force and command value moves by at most rate x its bound, and the noise
+    vector by at most rate x noise_norm in L2."""
     attacked_fraction: float = 1.0
     """Share of envs under attack (0.05 reproduces Shi et al.'s naive scheme); the rest run clean."""
 
@@ -90,9 +93,8 @@ class Attack:
                     [("value", wp.float32), ("actions", wp.float32), ("malicious", wp.vec3),
                      ("victim_obs", wp.float32), ("attacked", wp.bool)]}
         env.attack = self
-        if cfg.command:  # malicious commands replace the sampled ones, also between injections
+        if cfg.command:  # malicious commands replace the sampled ones between injections (not at resets)
             env.commands_held.copy_(self.attacked)
-        self.after_reset(torch.zeros(n, dtype=torch.bool, device=dev))  # episodes already running are attacked too
 
     def act(self, actions: torch.Tensor) -> None:
         """Advance the attack state toward the adversary's actions (rate-capped, bounded)."""
@@ -105,7 +107,8 @@ class Attack:
                       [e.wp_arrays["attack_force_b"], a["malicious"]])
 
     def after_reset(self, reset: torch.Tensor) -> None:
-        """Called by the env after its resets: clear attacks of reset envs, inject commands."""
+        """Called by the env after its resets: clear the attack state of reset envs, and inject the
+        malicious command where an attacked episode is at a multiple of the injection interval."""
         self.value.masked_fill_(reset[:, None], 0.0)
         if self.cfg.command:
             e = self.env
@@ -121,18 +124,33 @@ class Attack:
         return self.victim_obs.clone()
 
 
-def adversary_observation(env: Go2Env, privileged: tuple[str, ...]) -> torch.Tensor:
-    """The victim's clean observation plus the chosen privileged contact blocks."""
+def adversary_observation(env: Go2Env, privileged: tuple[str, ...],
+                          history: ObservationHistory | None = None) -> torch.Tensor:
+    """The victim's clean observation plus the chosen privileged contact blocks, and under
+    --memory history:K the K-1 previous frames of `history`."""
     parts = [env.obs_clean] + [env.privileged[:, PRIVILEGED_BLOCKS[b]] for b in privileged]
-    return torch.cat(parts, dim=1)
+    return torch.cat(parts + ([history.past()] if history is not None else []), dim=1)
 
 
-def rnd_state(env: Go2Env) -> torch.Tensor:
-    """RND input: the 48 proprioceptive observations (no height scan) and all 24 privileged ones."""
-    return torch.cat([env.obs_clean[:, :NUM_PROPRIO], env.privileged], dim=1)
+def rnd_state(env: Go2Env, privileged: tuple[str, ...]) -> torch.Tensor:
+    """RND input: the 48 proprioceptive observations (no height scan) and the privileged blocks the
+    adversary sees, so that its curiosity reward carries no information it is denied."""
+    return torch.cat([env.obs_clean[:, :NUM_PROPRIO]] + [env.privileged[:, PRIVILEGED_BLOCKS[b]] for b in privileged],
+                     dim=1)
+
+
+def adversary_history(env: Go2Env, privileged: tuple[str, ...], memory: str) -> ObservationHistory | None:
+    """The frames a history:K adversary remembers: the same 48 proprioceptive and privileged columns
+    that RND reads (a past height scan, 187 columns a frame, says little about the gait); None otherwise."""
+    k = history_length(memory)
+    return ObservationHistory(rnd_state(env, privileged), k) if k > 1 else None
 
 
 class _Wrapper(VecEnv):
+    """An env with an adversary inside; `history` is that adversary's observation history (history:K)."""
+
+    history: ObservationHistory | None = None
+
     def __init__(self, env: Go2Env):
         self.env = env
         self.num_envs, self.device, self.cfg = env.num_envs, env.device, env.cfg
@@ -154,26 +172,46 @@ class _Wrapper(VecEnv):
     def summary(self) -> dict:
         return self.env.summary()
 
+    def _adversary_obs(self) -> torch.Tensor:
+        return adversary_observation(self.env, self.privileged, self.history)
+
+    def remember(self, dones: torch.Tensor | None = None) -> None:
+        """After a step (dones) or a respawn of every env (None): the adversary's history takes this
+        step's frame and starts over where an episode ended."""
+        if self.history is not None:
+            self.history.push(rnd_state(self.env, self.privileged), None if dones is None else dones > 0)
+
 
 class AttackEnv(_Wrapper):
     """Stage II: the learner is the adversary; the victim policy is frozen inside the env.
 
-    Reward: lambda_term * 1[terminated] (RND's curiosity term is added by rsl-rl-lib)."""
+    Reward: lambda_term * 1[terminated] (with `rnd`, rsl-rl-lib adds RND's curiosity term on the
+    `rnd_state` group)."""
 
-    def __init__(self, env: Go2Env, attack: Attack, victim, privileged: tuple[str, ...], lambda_term: float):
+    def __init__(self, env: Go2Env, attack: Attack, victim, privileged: tuple[str, ...], lambda_term: float,
+                 rnd: bool = True, memory: str = "none"):
         super().__init__(env)
         self.attack, self.victim, self.privileged, self.lambda_term = attack, victim, privileged, lambda_term
+        self.rnd = rnd
         self.num_actions = attack.num_actions
+        self.history = adversary_history(env, privileged, memory)  # a GRU learner's state is rsl-rl's
 
     def get_observations(self) -> TensorDict:
-        adv = adversary_observation(self.env, self.privileged)
-        return TensorDict({"adversary": adv, "rnd_state": rnd_state(self.env)}, batch_size=[self.num_envs])
+        obs = {"adversary": self._adversary_obs()}
+        if self.rnd:
+            obs["rnd_state"] = rnd_state(self.env, self.privileged)
+        return TensorDict(obs, batch_size=[self.num_envs])
+
+    def summary(self) -> dict:
+        rnd_dim = int(rnd_state(self.env, self.privileged).shape[1]) if self.rnd else None
+        return {**self.env.summary(), "rnd_state_dim": rnd_dim}
 
     def step(self, actions: torch.Tensor):
         self.attack.act(actions)
         victim_obs = self.attack.corrupt()
         victim_actions = act(self.victim, TensorDict({"policy": victim_obs}, batch_size=[self.num_envs]))
         _, _, dones, extras = self.env.step(victim_actions)
+        self.remember(dones)
         # A fall earns the adversary its reward; a time-out or a diverged (NaN) world does not.
         terminated = dones * (1.0 - extras["time_outs"]) * (self.env.non_finite == 0).float()
         extras["log"]["/attack/force_norm"] = self.env.attack_force_b.norm(dim=1).mean()
@@ -182,16 +220,23 @@ class AttackEnv(_Wrapper):
 
 class FinetuneEnv(_Wrapper):
     """Stage III: the learner is the victim, attacked by a frozen adversary. The observations it
-    gets are already corrupted by the adversary's noise for the coming step."""
+    gets are already corrupted by the adversary's noise for the coming step. A recurrent adversary's
+    hidden state, and a history:K adversary's history, start over in the envs that end."""
 
-    def __init__(self, env: Go2Env, attack: Attack, adversary, privileged: tuple[str, ...]):
+    def __init__(self, env: Go2Env, attack: Attack, adversary, privileged: tuple[str, ...],
+                 history: ObservationHistory | None = None):
         super().__init__(env)
-        self.attack, self.adversary, self.privileged = attack, adversary, privileged
+        self.attack, self.adversary, self.privileged, self.history = attack, adversary, privileged, history
         self.num_actions = env.num_actions
         self._attack_next()
 
+    def remember(self, dones: torch.Tensor | None = None) -> None:
+        super().remember(dones)
+        if getattr(self.adversary, "is_recurrent", False):  # a scripted adversary in tests is a plain callable
+            reset_hidden(self.adversary, torch.ones(self.num_envs, device=self.device) if dones is None else dones)
+
     def _attack_next(self) -> None:
-        adv_obs = TensorDict({"adversary": adversary_observation(self.env, self.privileged)}, batch_size=[self.num_envs])
+        adv_obs = TensorDict({"adversary": self._adversary_obs()}, batch_size=[self.num_envs])
         self.attack.act(act(self.adversary, adv_obs))
         self._obs = TensorDict({"policy": self.attack.corrupt(),
                                 "critic": torch.cat([self.env.obs_clean, self.env.privileged], dim=1)},
@@ -202,5 +247,18 @@ class FinetuneEnv(_Wrapper):
 
     def step(self, actions: torch.Tensor):
         _, rewards, dones, extras = self.env.step(actions)
+        self.remember(dones)
         self._attack_next()
         return self._obs, rewards, dones, extras
+
+
+def under_frozen_adversary(env: Go2Env, attack: Attack, path, privileged: tuple[str, ...],
+                           memory: str | None = None) -> FinetuneEnv:
+    """`env` attacked by the frozen adversary of checkpoint `path`, which sees the `privileged` blocks
+    and remembers as `memory` (None: as its checkpoint records; its weights tell an MLP from a GRU)."""
+    if memory is None:
+        memory = recorded_memory(infos(load_checkpoint(path, "--adversary")))
+    history = adversary_history(env, privileged, memory)
+    obs = TensorDict({"adversary": adversary_observation(env, privileged, history)}, batch_size=[env.num_envs])
+    adversary = load_frozen_policy(path, obs, "adversary", attack.num_actions, "adversary")
+    return FinetuneEnv(env, attack, adversary, privileged, history)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Literal
 
+from . import robot
+from .errors import UserError
 from .terrain import TerrainCfg
 
 
@@ -35,33 +38,79 @@ class ObsCfg:
     noise_height: float = 0.1
     blind: bool = False
     """Asymmetric actor-critic: the actor sees neither the base linear velocity nor the height scan."""
+    hidden: tuple[str, ...] = ()
+    """Observation terms (warpadv.victim_spec.TERM_COLUMNS) the actor does not see: a victim spec hides
+    those its policy does not read, so that the observation attack spends its budget on what it sees."""
+
+
+RewardSet = Literal["tuned", "paper"]
 
 
 @dataclass
 class RewardCfg:
-    """Weights of the 14 terms (kernels/rewards.py REWARD_TERMS); each term is also scaled by the policy dt.
+    """Weights of the 14 terms (kernels/rewards.py REWARD_TERMS) and the forms that differ between the
+    named sets of REWARD_SETS. A field left None comes from the task's set (`--reward-weights`) when the
+    task resolves it; a value given explicitly wins over the set. Each term is also scaled by the
+    policy dt (legged_gym's and IsaacLab's convention)."""
 
-    Tracking and air time follow IsaacLab's Go2 rough task: with legged_gym's 1.0 / 0.5 / 1.0 a
-    standing Go2 out-earned a trot (benchmarks/FINDINGS.md, finding 6)."""
-
-    tracking_lin_vel: float = 1.5
-    tracking_ang_vel: float = 0.75
-    alive: float = 0.25
-    base_flat: float = -1.0
-    feet_air_time: float = 0.01
-    lin_vel_z: float = -2.0
-    ang_vel_xy: float = -0.05
-    joint_acc: float = -2.5e-7
-    joint_vel: float = -1e-4
-    torques: float = -2e-4
-    base_height: float = -2.0
-    action_rate: float = -0.01
-    feet_stumble: float = -0.1
-    feet_slide: float = -0.1
+    tracking_lin_vel: float | None = None
+    tracking_ang_vel: float | None = None
+    alive: float | None = None
+    base_flat: float | None = None
+    feet_air_time: float | None = None
+    lin_vel_z: float | None = None
+    ang_vel_xy: float | None = None
+    joint_acc: float | None = None
+    """On the joint accelerations, |d(qd)/dt|^2, as Table II's row label says (its formula reads |qd|^2)."""
+    joint_vel: float | None = None
+    """On the joint velocities, |qd|^2, as Table II's row label says (its formula reads |q|^2)."""
+    torques: float | None = None
+    base_height: float | None = None
+    action_rate: float | None = None
+    feet_stumble: float | None = None
+    feet_slide: float | None = None
+    base_flat_form: Literal["tilt", "level"] | None = None
+    """tilt: g_x^2 + g_y^2, a penalty (legged_gym); level: (1 - g_z)^2, a reward, 4 when upright (g_z = -1;
+    Table II)."""
+    stumble_ratio: float | None = None
+    """A foot stumbles when |F_xy| > stumble_ratio * |F_z| (legged_gym 5, Table II 3)."""
+    air_time_moving_only: bool | None = None
+    """Pay air time only under a moving command, |c_xy| > 0.1 m/s (legged_gym); Table II's formula has no gate."""
     tracking_sigma: float = 0.25
+    """Ours in both sets (Table II's exp(-err^2) has no width): tracking pays exp(-err^2 / tracking_sigma)."""
     base_height_target: float = 0.32
+    """Ours in both sets (Table II gives no h_des) [m]."""
     air_time_target: float = 0.5
+    """Ours in both sets (Table II gives no t_des) [s]."""
     only_positive: bool = True
+    """Ours in both sets (not in the paper): a step's total reward is clipped at zero (legged_gym)."""
+
+    def resolve(self, reward_set: RewardSet = "tuned") -> RewardCfg:
+        """A copy whose None fields take REWARD_SETS[reward_set]'s values. Go2Env resolves a cfg built outside
+        a task (evaluation, tests) to the default set, "tuned"."""
+        if reward_set not in REWARD_SETS:
+            raise UserError(f"unknown reward set {reward_set!r}: pass --reward-weights {' or '.join(REWARD_SETS)}")
+        chosen = REWARD_SETS[reward_set]
+        return replace(self, **{name: value for name, value in chosen.items() if getattr(self, name) is None})
+
+
+REWARD_SETS: dict[str, dict[str, float | bool | str]] = {
+    # Ours: IsaacLab's Go2 rough tracking and air time; legged_gym's values otherwise where it has the term,
+    # our choice for alive, base height, stumble, slide and torques. With legged_gym's tracking 1.0 / 0.5 and
+    # air time 1.0, a standing Go2 out-earned a trot and PPO never left the stance (benchmarks/FINDINGS.md,
+    # finding 6).
+    "tuned": dict(
+        tracking_lin_vel=1.5, tracking_ang_vel=0.75, alive=0.25, base_flat=-1.0, feet_air_time=0.01, lin_vel_z=-2.0,
+        ang_vel_xy=-0.05, joint_acc=-2.5e-7, joint_vel=-1e-4, torques=-2e-4, base_height=-2.0, action_rate=-0.01,
+        feet_stumble=-0.1, feet_slide=-0.1, base_flat_form="tilt", stumble_ratio=5.0, air_time_moving_only=True,
+    ),
+    # The paper's Table II and its note.
+    "paper": dict(
+        tracking_lin_vel=2.5, tracking_ang_vel=0.75, alive=0.2, base_flat=0.1, feet_air_time=1.0, lin_vel_z=-2.0,
+        ang_vel_xy=-0.05, joint_acc=-5e-7, joint_vel=-5e-3, torques=-2.5e-5, base_height=-5.0, action_rate=-0.05,
+        feet_stumble=-0.5, feet_slide=-0.1, base_flat_form="level", stumble_ratio=3.0, air_time_moving_only=False,
+    ),
+}
 
 
 @dataclass
@@ -110,9 +159,41 @@ class TerminationCfg:
 
 
 @dataclass
+class SolverCfg:
+    """SolverMuJoCo (mujoco_warp) settings; None takes the asset's <option> or MuJoCo's default."""
+
+    nconmax: int = 48
+    """Contact slots per world; overflow is detected and logged (/env/contact_overflow_worlds)."""
+    njmax: int = 256
+    """Constraint rows per world; the rows in use are logged (/env/max_constraint_rows)."""
+    iterations: int | None = None
+    """Constraint solver iterations (MuJoCo's default: 100)."""
+    ls_iterations: int | None = None
+    """Line-search iterations per solver iteration (MuJoCo's default: 50)."""
+    tolerance: float | None = None
+    """The solve stops early once its cost improves by less than this (MuJoCo's default: 1e-8)."""
+    cone: Literal["pyramidal", "elliptic"] = "pyramidal"
+    impratio: float | None = None
+    """Friction-to-normal impedance ratio (None: assets/go2.xml's 100)."""
+
+
+@dataclass
+class RobotCfg:
+    """The Go2's joint controller: target = default_joint_pos + action_scale * action, PD at kp, kd (the
+    randomization's kp/kd factors multiply these). A victim spec sets the ones its policy was trained with."""
+
+    kp: float = robot.KP
+    kd: float = robot.KD
+    action_scale: float = robot.ACTION_SCALE
+    default_joint_pos: tuple[float, ...] = tuple(robot.DEFAULT_JOINT_POS.tolist())
+    """Per joint, in robot.JOINT_NAMES order [rad]."""
+
+
+@dataclass
 class EnvCfg:
     sim_dt: float = 0.005
     decimation: int = 4
+    robot: RobotCfg = field(default_factory=RobotCfg)
     terrain: TerrainCfg = field(default_factory=TerrainCfg)
     curriculum: bool = True
     commands: CommandCfg = field(default_factory=CommandCfg)
@@ -122,9 +203,6 @@ class EnvCfg:
     terminations: TerminationCfg = field(default_factory=TerminationCfg)
     contact_threshold: float = 1.0
     """A foot, thigh or calf touches the ground when its contact force exceeds this [N]."""
-    nconmax: int = 48
-    """Contact slots per world (mujoco_warp); overflow is detected and logged."""
-    njmax: int = 256
-    """Constraint rows per world (mujoco_warp)."""
+    solver: SolverCfg = field(default_factory=SolverCfg)
     graph_capture: bool = True
     """Replay each step's kernels as captured graphs (off: launch them one by one, for debugging)."""

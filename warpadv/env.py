@@ -20,10 +20,12 @@ from tensordict import TensorDict
 from . import robot
 from .config import EnvCfg
 from .errors import UserError
+from .solver_load import SolverLoad
 from .kernels import base_state, contact, observations, perturbation, rewards, stochastic_termination, terminations
 from .kernels import terrain as terrain_kernels
 from .kernels.observations import NUM_OBS
 from .terrain import TERRAIN_TYPES, build_tiles
+from .victim_spec import actor_columns, column_scales
 
 SENSED_BODIES = ("base", *(f"{leg}_{part}" for part in ("hip", "thigh", "calf", "foot") for leg in robot.LEGS))
 DIVERGED_SPEED = 500.0  # m/s or rad/s: no coordinate of a Go2 moves this fast unless the solve blew up
@@ -92,7 +94,7 @@ class Go2Env(VecEnv):
         terrain_shape = newton.ModelBuilder.ShapeConfig(mu=cfg.terrain.friction)
         world = newton.ModelBuilder()
         newton.solvers.SolverMuJoCo.register_custom_attributes(world)
-        robot.add_go2(world)
+        robot.add_go2(world, cfg.robot)
         self.bodies_per_env = world.body_count
         for i in range(k):
             world.add_shape_box(
@@ -115,8 +117,10 @@ class Go2Env(VecEnv):
         self.robot_shape = np.array([s for s in range(self.model.shape_count)
                                      if self.model.shape_body.numpy()[s] >= 0], dtype=np.int64)
 
+        sv = cfg.solver
         self.solver = newton.solvers.SolverMuJoCo(
-            self.model, use_mujoco_cpu=False, nconmax=cfg.nconmax, njmax=cfg.njmax, cone="pyramidal"
+            self.model, use_mujoco_cpu=False, nconmax=sv.nconmax, njmax=sv.njmax, cone=sv.cone,
+            iterations=sv.iterations, ls_iterations=sv.ls_iterations, tolerance=sv.tolerance, impratio=sv.impratio,
         )
         self.state_0, self.state_1 = self.model.state(), self.model.state()
         self.control = self.model.control()
@@ -126,6 +130,7 @@ class Go2Env(VecEnv):
         self.sensor = newton.sensors.SensorContact(self.model, sensing_bodies=sensed, request_contact_attributes=False)
         kinds = {self.solver.ObservableKind.CONTACT_F, self.solver.ObservableKind.OVERFLOW}
         self.observables = self.solver.observables(kinds=kinds, contacts=self.contacts)
+        self.solver_load = SolverLoad(self.solver, self.observables, n)
 
     def _build_buffers(self) -> None:
         n, cfg, dev = self.num_envs, self.cfg, self.device
@@ -136,7 +141,6 @@ class Go2Env(VecEnv):
         self.kp = t(self.model.joint_target_ke).view(n, 18)
         self.kd = t(self.model.joint_target_kd).view(n, 18)
         self.contact_forces = t(self.sensor.total_force).view(n, contact.NUM_SENSED, 3)
-        self.overflow = t(self.observables.overflow)
 
         def buf(*shape, dtype=torch.float32):
             return torch.zeros(shape, dtype=dtype, device=dev)
@@ -162,7 +166,7 @@ class Go2Env(VecEnv):
         self.episode_length_buf = buf(n, dtype=torch.int64)
         self.episode_step = buf(n, dtype=torch.int32)  # int32 twin of episode_length_buf for kernels
         self.command_timer = buf(n)
-        self.commands_held = buf(n, dtype=torch.bool)  # set by a command attack: no random resampling
+        self.commands_held = buf(n, dtype=torch.bool)  # set by a command attack: resampled only at resets
         self.force_b, self.torque_b, self.attack_force_b = buf(n, 3), buf(n, 3), buf(n, 3)
         self.reset_mask = buf(n + 1, dtype=torch.bool)  # Newton's world masks end with the global world
         self.rng_seed = torch.tensor([self.seed], dtype=torch.int32, device=dev)
@@ -173,7 +177,7 @@ class Go2Env(VecEnv):
         self.env_tile = buf(n, dtype=torch.int32)
         centre = self.tiles.heights.shape[1] // 2
         self.tile_spawn_z = torch.as_tensor(self.tiles.heights[:, centre, centre], device=dev)
-        self.default_q = torch.as_tensor(robot.DEFAULT_JOINT_POS, device=dev)
+        self.default_q = torch.tensor(cfg.robot.default_joint_pos, device=dev)
         self.episode_termination_metric = buf(1)
         # ~100-step moving averages (as ratios of decayed sums, so unbiased from the first step)
         self._tracking_sum, self._tracking_weight = buf(2), buf(1)
@@ -182,7 +186,7 @@ class Go2Env(VecEnv):
         self.p_max = buf(num_terms)
         self.termination_prob = buf(n)
         self.nan_resets = buf(1)
-        self._term_count, self._episode_count = buf(1), buf(1)
+        self._decayed_counts, self._held_counts = buf(2), buf(2)  # _log_terminations' running state
 
         self.wp_arrays = {name: wp.from_torch(getattr(self, name), dtype=dt) for name, dt in [
             ("actions", wp.float32), ("last_actions", wp.float32), ("last_joint_qd", wp.float32), ("scan", wp.float32),
@@ -197,21 +201,11 @@ class Go2Env(VecEnv):
             ("termination_prob", wp.float32),
         ]}
         self.wp_arrays["art_mask"] = wp.from_torch(self.reset_mask[:n], dtype=wp.bool)
-        o = cfg.obs
-        scale = np.ones(NUM_OBS, np.float32)
-        noise = np.zeros(NUM_OBS, np.float32)
-        for cols, s, z in [(observations.LIN_VEL, o.lin_vel_scale, o.noise_lin_vel),
-                           (observations.ANG_VEL, o.ang_vel_scale, o.noise_ang_vel),
-                           (observations.GRAVITY, 1.0, o.noise_gravity),
-                           (observations.JOINT_POS, 1.0, o.noise_joint_pos),
-                           (observations.JOINT_VEL, o.joint_vel_scale, o.noise_joint_vel),
-                           (observations.HEIGHT_SCAN, 1.0, o.noise_height * o.height_scale)]:
-            scale[cols], noise[cols] = s, z * s
-        scale[observations.COMMANDS] = o.command_scale
-        r = cfg.rewards
+        scale, noise = column_scales(cfg.obs)
+        r = self.reward_cfg = cfg.rewards.resolve()  # a cfg built outside a task: None fields from the default set
         self.kernel_consts = dict(
             obs_scale=wp.array(scale), obs_noise=wp.array(noise), policy_col=wp.array(policy_cols, dtype=int),
-            default_q=wp.array(robot.DEFAULT_JOINT_POS), torque_limit=wp.array(robot.TORQUE_LIMITS),
+            default_q=wp.array(cfg.robot.default_joint_pos, dtype=float), torque_limit=wp.array(robot.TORQUE_LIMITS),
             weights=wp.array([getattr(r, name) for name in rewards.REWARD_TERMS], dtype=float),
             scan_points=wp.array(SCAN_POINTS.reshape(-1, 2), dtype=wp.vec2),
             heights=wp.array(self.tiles.heights, dtype=float),
@@ -220,10 +214,7 @@ class Go2Env(VecEnv):
         )
 
     def _policy_columns(self) -> np.ndarray:
-        keep = np.ones(NUM_OBS, bool)
-        if self.cfg.obs.blind:
-            keep[observations.LIN_VEL] = keep[observations.HEIGHT_SCAN] = False
-        return np.where(keep, np.cumsum(keep) - 1, -1).astype(np.int32)
+        return actor_columns(self.cfg.obs)  # --env.obs.blind hides some terms, a victim spec those it does not read
 
     def _randomize_startup(self) -> None:
         """Per-env friction, restitution, payload and PD gains, written once into the model."""
@@ -275,7 +266,7 @@ class Go2Env(VecEnv):
     def _launch_physics(self) -> None:
         a, k, cfg = self.wp_arrays, self.kernel_consts, self.cfg
         n = self.num_envs
-        wp.launch(perturbation.joint_targets, (n, 12), [a["actions"], k["default_q"], robot.ACTION_SCALE, 100.0],
+        wp.launch(perturbation.joint_targets, (n, 12), [a["actions"], k["default_q"], cfg.robot.action_scale, 100.0],
                   [self.control.joint_target_q.reshape((n, 19))])
         for s in range(cfg.decimation):
             self.step_physics_substep(last=s == cfg.decimation - 1)
@@ -283,16 +274,16 @@ class Go2Env(VecEnv):
         self._launch_base_state()
         wp.launch(contact.feet_air_time, (n, 4), [self.sensor.total_force.reshape((n, contact.NUM_SENSED)),
                   cfg.contact_threshold, self.step_dt], [a["air_time"], a["last_contact"], a["first_contact_air"]])
-        r = cfg.rewards
+        r = self.reward_cfg
         wp.launch(rewards.rewards, n, [
             a["base_pos"], a["lin_vel_b"], a["ang_vel_b"], a["gravity_b"], a["commands"],
             self.state_0.joint_q.reshape((n, 19)), self.state_0.joint_qd.reshape((n, 18)), a["last_joint_qd"],
             self.control.joint_target_q.reshape((n, 19)), self.model.joint_target_ke.reshape((n, 18)),
             self.model.joint_target_kd.reshape((n, 18)), k["torque_limit"], a["actions"], a["last_actions"],
             self.sensor.total_force.reshape((n, contact.NUM_SENSED)), a["first_contact_air"], a["last_contact"],
-            self.state_0.body_qd, self.bodies_per_env, self.foot_body, a["env_tile"], k["heights"],
-            self.tiles.res, k["weights"], r.tracking_sigma, r.base_height_target, r.air_time_target,
-            self.step_dt, int(r.only_positive)], [a["reward_terms"], a["reward"]])
+            self.state_0.body_qd, self.bodies_per_env, self.foot_body, a["env_tile"], k["heights"], self.tiles.res,
+            k["weights"], r.tracking_sigma, r.base_height_target, r.air_time_target, int(r.base_flat_form == "level"),
+            int(r.air_time_moving_only), r.stumble_ratio, self.step_dt, int(r.only_positive)], [a["reward_terms"], a["reward"]])
         t = cfg.terminations
         wp.launch(terminations.terminations, n, [
             a["base_pos"], a["gravity_b"], a["lin_vel_b"], self.sensor.total_force.reshape((n, contact.NUM_SENSED)),
@@ -419,7 +410,7 @@ class Go2Env(VecEnv):
         log["/curriculum/terrain_level"] = self.terrain_level.float()
         log["/tracking/lin_vel_error"] = err[0]
         log["/tracking/ang_vel_error"] = err[1]
-        log["/env/contact_overflow_worlds"] = (self.overflow[: self.num_envs] != 0).float().sum()
+        log.update(self.solver_load.log())
         extras = {"time_outs": time_out.float(), "log": log}
         if t.stochastic:
             extras["termination_prob"] = self.termination_prob.clone()
@@ -452,18 +443,17 @@ class Go2Env(VecEnv):
         self.reward.mul_(1.0 - self.termination_prob)
 
     def _log_terminations(self, time_out: torch.Tensor, done: torch.Tensor, bad: torch.Tensor) -> dict:
-        """Per-step rate of each termination term, NaN resets, and the episode termination metric:
-        terminations counted over all terms per finished episode, as a ~100-step exponential moving ratio."""
+        """Per-step term rates, NaN resets and the termination metric in both forms (see evaluate.attack_success)."""
         fired = self.terminated_by * ~bad[:, None]
-        rates = fired.float().mean(dim=0)
-        log = {"/termination/" + name: rates[i] for i, name in enumerate(terminations.TERMINATION_TERMS)}
+        log = {"/termination/" + n: r for n, r in zip(terminations.TERMINATION_TERMS, fired.float().mean(dim=0))}
         log["/termination/time_out"] = time_out.float().mean()
         log["/env/nan_resets"] = bad.float().sum()
         self.nan_resets += log["/env/nan_resets"]
-        self._term_count.mul_(0.99).add_(fired.sum().float())
-        self._episode_count.mul_(0.99).add_(done.sum().float())
-        self.episode_termination_metric.copy_(self._term_count / self._episode_count.clamp(min=1e-6))
-        log["/termination/episode_metric"] = self.episode_termination_metric.clone()
+        d = self._decayed_counts.mul_(0.99).add_(torch.stack([fired.sum(), done.sum()]))  # terminations, episodes
+        log["/termination/episode_metric"] = self.episode_termination_metric.copy_(d[0] / d[1].clamp(min=1e-6)).clone()
+        ended = torch.stack([(fired * done[:, None]).sum(), time_out.sum()]).cumsum(0)  # terms, terms + time-outs
+        self._held_counts.copy_(torch.where(done.any(), ended, self._held_counts))  # IsaacLab logs only on resets
+        log["/termination/count_per_step"], log["/termination/count_per_step_with_time_out"] = self._held_counts.clone()
         return log
 
     def _update_curriculum(self, done: torch.Tensor) -> None:
@@ -506,7 +496,7 @@ class Go2Env(VecEnv):
     def _resample_commands(self, elapsed: float) -> None:
         c, n, dev = self.cfg.commands, self.num_envs, self.device
         self.command_timer -= elapsed
-        due = ((self.command_timer <= 0.0) & ~self.commands_held)[:, None]
+        due = ((self.command_timer <= 0.0) & ~(self.commands_held & ~self.reset_mask[:n]))[:, None]
         new = torch.stack([_uniform(n, c.lin_vel_x, dev), _uniform(n, c.lin_vel_y, dev),
                            _uniform(n, c.yaw_rate, dev)], dim=1)
         self.commands.copy_(torch.where(due, new, self.commands))

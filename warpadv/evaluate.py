@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, replace
 from functools import partial
@@ -20,26 +21,27 @@ import torch
 from matplotlib.figure import Figure
 from tensordict import TensorDict
 
-from .adversarial import PRIVILEGED_BLOCKS, Attack, AttackCfg, FinetuneEnv, adversary_observation
-from .config import CommandCfg, EnvCfg, ObsCfg, RandomizationCfg, TerminationCfg
+from .adversarial import PRIVILEGED_BLOCKS, Attack, AttackCfg, under_frozen_adversary
+from .config import CommandCfg, EnvCfg, RandomizationCfg, TerminationCfg
 from .env import Go2Env
 from .errors import UserError
 from .export import export_policy
 from .kernels.terminations import TERMINATION_TERMS
-from .policy import act, load_frozen_policy
-from .sim2sim import BLIND_OBS, sim_to_sim
+from .sim2sim import SIM_TERRAINS, sim_to_sim
 from .terrain import TERRAIN_TYPES, TerrainCfg
-from .train import load_checkpoint
+from .victim import VictimPolicy, check_victim, victim_env_cfg
+from .victim_spec import VictimSpec, resolve_spec
 
 Policy = Callable[[TensorDict], torch.Tensor]
 PolicyLike = Policy | str | Path
-"""A callable from the env's observations to actions, or a victim checkpoint (model_*.pt)."""
-
+"""A callable from the env's observations to actions, or a victim file (rsl-rl, TorchScript or ONNX)."""
+Spec = str | VictimSpec
+"""A victim spec or its name (warpadv.victim_spec): how a victim file reads observations and drives joints."""
 
 
 # ---------------------------------------------------------------- shared plumbing
 def eval_cfg(proportions: tuple[float, ...] = TerrainCfg.proportions, level: int = 4, episode_s: float = 20.0,
-             commands: CommandCfg | None = None, blind: bool = False, randomize: bool = True) -> EnvCfg:
+             commands: CommandCfg | None = None, randomize: bool = True) -> EnvCfg:
     """Evaluation conditions; terrain levels are drawn from 0..level and then kept (no curriculum)."""
     dr = replace(RandomizationCfg(), push_speed=0.0, force=0.0, torque=0.0)
     if not randomize:
@@ -48,7 +50,6 @@ def eval_cfg(proportions: tuple[float, ...] = TerrainCfg.proportions, level: int
         curriculum=False,
         terrain=TerrainCfg(proportions=proportions, max_init_level=level),
         commands=commands or CommandCfg(),
-        obs=ObsCfg(blind=blind),
         randomization=dr,
         terminations=TerminationCfg(episode_s=episode_s),
     )
@@ -61,24 +62,21 @@ def one_terrain(name: str) -> tuple[float, ...]:
     return tuple(float(t == name) for t in TERRAIN_TYPES)
 
 
-def _is_blind(policy: PolicyLike) -> bool:
-    if not isinstance(policy, (str, Path)):
-        return False
-    return load_checkpoint(policy, "--victim")["actor_state_dict"]["mlp.0.weight"].shape[1] == BLIND_OBS
-
-
-def as_policy(policy: PolicyLike, env: Go2Env) -> Policy:
-    """A callable policy; a checkpoint is loaded frozen for this env's observations."""
+def as_policy(policy: PolicyLike, env: Go2Env, victim_spec: Spec = "warpadv") -> Policy:
+    """A callable policy; a victim file is loaded frozen for this env's observations, through its spec."""
     if not isinstance(policy, (str, Path)):
         return policy
-    model = load_frozen_policy(Path(policy), env.get_observations(), "policy", env.num_actions, "victim")
-    return partial(act, model)
+    return VictimPolicy(check_victim(policy, victim_spec, env.cfg.obs), env.cfg.obs, env._policy_columns(), env.device)
 
 
-def make_env(policy: PolicyLike, num_envs: int, device: str, seed: int, **cfg) -> tuple[Go2Env, Policy]:
-    """A Go2Env under eval_cfg(**cfg) (blind when the checkpoint is) and the policy to run in it."""
-    env = Go2Env(eval_cfg(blind=_is_blind(policy), **cfg), num_envs, device=device, seed=seed)
-    return env, as_policy(policy, env)
+def make_env(policy: PolicyLike, num_envs: int, device: str, seed: int, victim_spec: Spec = "warpadv",
+             **cfg) -> tuple[Go2Env, Policy]:
+    """A Go2Env under eval_cfg(**cfg) running the robot of a victim file's spec, and the policy to run in it."""
+    env_cfg = eval_cfg(**cfg)
+    if isinstance(policy, (str, Path)):  # checked before the build: a bad file or spec fails in one line
+        env_cfg = victim_env_cfg(check_victim(policy, victim_spec), env_cfg)
+    env = Go2Env(env_cfg, num_envs, device=device, seed=seed)
+    return env, as_policy(policy, env, victim_spec)
 
 
 def rollout(env, policy: Policy, steps: int) -> Iterator[torch.Tensor]:
@@ -102,60 +100,119 @@ def _stats(x: torch.Tensor) -> dict:
 
 
 # ---------------------------------------------------------------- metrics
+class TerminationCounter:
+    """Running sums, on the device, for both forms of the termination metric (attack_success defines them)."""
+
+    def __init__(self, num_terms: int, device: str):
+        self.steps = 0
+        z = partial(torch.zeros, device=device)
+        self.fired, self.falls, self.episodes, self.time_outs = z(num_terms), z(()), z(()), z(())
+        self.held, self.held_sum, self.reset_steps = z(2), z(2), z(())
+
+    def add(self, fired: torch.Tensor, done: torch.Tensor, time_out: torch.Tensor) -> None:
+        """One step: fired (envs, terms) the terms that fired, done and time_out (envs,) bool."""
+        fired = fired * done[:, None]
+        self.steps += 1
+        self.fired += fired.sum(dim=0)
+        self.falls += fired.any(dim=1).sum()
+        self.episodes += done.sum()
+        self.time_outs += time_out.sum()
+        ended = torch.stack([fired.sum(), time_out.sum()]).cumsum(0)
+        self.held.copy_(torch.where(done.any(), ended, self.held))
+        self.held_sum += self.held
+        self.reset_steps += done.any()
+
+    def result(self) -> dict:
+        n, t = int(self.episodes), self.steps
+        total = float(self.fired.sum())
+
+        def per_episode(x) -> float | None:
+            return float(x) / n if n else None
+
+        return {
+            "steps": t,
+            "episodes": n,
+            "episode_termination_metric": per_episode(total),
+            "fall_rate": per_episode(self.falls),
+            "per_term": {name: per_episode(self.fired[i]) for i, name in enumerate(TERMINATION_TERMS)},
+            "count_per_step": float(self.held_sum[0]) / t,
+            "count_per_step_with_time_out": float(self.held_sum[1]) / t,
+            "terminations_per_step": total / t,
+            "terminations_per_step_with_time_out": (total + float(self.time_outs)) / t,
+            "episodes_per_step": n / t,
+            "reset_step_fraction": float(self.reset_steps) / t,
+        }
+
+
 def attack_success(victim: PolicyLike, adversary: str | Path | None = None, num_envs: int = 240, steps: int = 3000,
                    device: str = "cpu", attack: AttackCfg | None = None,
                    privileged: tuple[str, ...] = tuple(PRIVILEGED_BLOCKS), episode_s: float = 20.0,
-                   randomize: bool = True, seed: int = 0) -> dict:
-    """Episode termination metric of the frozen victim under the frozen adversary (None: no attack):
-    terminations summed over all termination terms, per finished episode, plus the per-term share."""
-    env, policy = make_env(victim, num_envs, device, seed, episode_s=episode_s, randomize=randomize)
+                   randomize: bool = True, seed: int = 0, victim_spec: Spec = "warpadv") -> dict:
+    """Termination metric of the frozen victim under the frozen adversary (None: no attack), in two forms.
+
+    - Per episode (ours, `/termination/episode_metric` in training): terminations summed over the
+      termination terms, divided by the finished episodes; `per_term` splits it, `fall_rate` counts an
+      episode once however many terms fired.
+    - Per step (IsaacLab's `Episode_Termination/<term>`, Fig. 2 and Table IV; `/termination/count_per_step`
+      and `..._with_time_out` in training): on each step where some env resets, the number of envs ended by
+      each term, summed over the terms (time-outs left out or counted); IsaacLab writes it only on such
+      steps, its log dict persists, and rsl-rl averages every step's dict over an iteration, so a step
+      without a reset repeats the last reset step's count (0 before the first, as IsaacLab's initial reset
+      logs). `count_per_step` is that held count averaged over all `steps`; it depends on `num_envs`.
+    - Conversion: terminations_per_step (the plain sum over steps / steps) = episode_termination_metric x
+      episodes_per_step, exactly, and episodes_per_step ~ num_envs / mean episode length (in steps).
+      count_per_step equals terminations_per_step where every step has a reset (reset_step_fraction 1,
+      e.g. 4096 envs); with rarer resets it tends to the count per reset step instead.
+    """
+    env, policy = make_env(victim, num_envs, device, seed, victim_spec, episode_s=episode_s, randomize=randomize)
     vec = env
     if adversary is not None:
         attack_state = Attack(attack or AttackCfg(), env, seed=seed)
-        adv_obs = TensorDict({"adversary": adversary_observation(env, privileged)}, batch_size=[num_envs])
-        adv = load_frozen_policy(Path(adversary), adv_obs, "adversary", attack_state.num_actions, "adversary")
-        vec = FinetuneEnv(env, attack_state, adv, privileged)  # its observations carry the adversary's noise
-    fired = torch.zeros(len(TERMINATION_TERMS), device=env.device)
-    episodes, falls = torch.zeros((), device=env.device), torch.zeros((), device=env.device)
-    for done in rollout(vec, policy, steps):
+        # its observations carry the adversary's noise; its GRU state or history as its checkpoint's --memory
+        vec = under_frozen_adversary(env, attack_state, Path(adversary), privileged)
+    counter = TerminationCounter(len(TERMINATION_TERMS), env.device)
+    obs = vec.get_observations()
+    for _ in range(steps):
+        obs, _, done, extras = vec.step(policy(obs))
         # Hard terminations: a term fires only on a step that ends the episode.
-        terms = env.terminated_by * (env.non_finite == 0)[:, None]
-        fired += terms.sum(dim=0)
-        falls += terms.any(dim=1).sum()
-        episodes += done.sum()
-    n = int(episodes)
-
-    def per_episode(x: torch.Tensor) -> float | None:
-        return float(x) / n if n else None
-
-    return {
-        "adversary": str(adversary) if adversary is not None else None,
-        "episodes": n,
-        "episode_termination_metric": per_episode(fired.sum()),
-        "fall_rate": per_episode(falls),
-        "per_term": {t: per_episode(fired[i]) for i, t in enumerate(TERMINATION_TERMS)},
-    }
+        counter.add(env.terminated_by * (env.non_finite == 0)[:, None], done.bool(), extras["time_outs"].bool())
+    return {"adversary": str(adversary) if adversary is not None else None, "num_envs": num_envs,
+            **counter.result()}
 
 
 def min_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cpu", increment: float = 0.1,
                       interval_s: float = 3.0, max_speed: float = 5.0, level: int = 4, randomize: bool = True,
-                      seed: int = 0) -> dict:
-    """Table V: every interval_s, push each robot's base by a horizontal velocity impulse in a random
-    direction of its base (yaw) frame, `increment` stronger each time, up to max_speed; a robot's score is
-    the magnitude of the last push before it terminated (0 when it fell unpushed). Robots that never
-    fall are left out of the mean and counted in `survived`."""
-    if increment <= 0:
-        raise UserError(f"the push increment must be positive, got {increment}")
-    env, policy = make_env(policy, num_envs, device, seed, level=level, episode_s=1e6, randomize=randomize)
+                      seed: int = 0, victim_spec: Spec = "warpadv") -> dict:
+    """Table V: robots spread over the terrain types (levels 0..level); every interval_s each one's base
+    gets a horizontal velocity impulse in a random direction of its base (yaw) frame, `increment`
+    stronger each time, up to max_speed. Each robot ends in one of three outcomes:
+
+    - fell: its score is the last push before it terminated;
+    - fell unpushed: it terminated before the first push, which is no push result: counted apart;
+    - censored: it survived the largest push tried, so its own minimum push lies above that push.
+
+    `min_push_velocity` averages the fallen robots only; `min_push_velocity_with_censored` adds the
+    censored ones at the largest push (a lower bound for them); `censored_share` is their share of the
+    robots that were pushed."""
+    if increment <= 0 or max_speed < increment:
+        raise UserError(f"the push increment must be positive and at most max_speed, got increment {increment} "
+                        f"and max_speed {max_speed}")
+    env, policy = make_env(policy, num_envs, device, seed, victim_spec, level=level, episode_s=1e6,
+                           randomize=randomize)
     gen = torch.Generator(device=env.device).manual_seed(seed)
     interval = max(int(round(interval_s / env.step_dt)), 1)
     pushes = int(round(max_speed / increment))
     score = torch.full((num_envs,), math.nan, device=env.device)
     alive = torch.ones(num_envs, dtype=torch.bool, device=env.device)
+    unpushed = torch.zeros_like(alive)
     last_push = 0.0
     for k in range(pushes + 1):
         for done in rollout(env, policy, interval):
-            score = torch.where(alive & done, last_push, score)
+            fell = alive & done
+            if k == 0:
+                unpushed |= fell
+            else:
+                score = torch.where(fell, last_push, score)
             alive &= ~done
         if k == pushes or not alive.any():
             break
@@ -166,10 +223,21 @@ def min_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cp
         # The free joint's first two velocities are the base's world-frame x and y velocity.
         env.joint_qd[:, 0] += last_push * torch.cos(angle)
         env.joint_qd[:, 1] += last_push * torch.sin(angle)
+    fallen = torch.isfinite(score)
+    score = torch.where(alive, last_push, score)
+    pushed = num_envs - int(unpushed.sum())
+    outcome = ["censored" if a else "fell unpushed" if u else "fell" for a, u in zip(alive.tolist(), unpushed.tolist())]
     return {
-        "min_push_velocity": _stats(score),
-        "per_agent": [None if math.isnan(s) else s for s in score.tolist()],
-        "survived": int(alive.sum()),
+        "min_push_velocity": _stats(score[fallen]),
+        "min_push_velocity_with_censored": _stats(score),
+        "fell": int(fallen.sum()),
+        "fell_unpushed": int(unpushed.sum()),
+        "censored": int(alive.sum()),
+        "censored_share": int(alive.sum()) / pushed if pushed else None,
+        "censored_at": last_push,
+        "per_agent": [None if math.isnan(v) else v for v in score.tolist()],
+        "per_agent_outcome": outcome,
+        "num_envs": num_envs,
         "increment": increment,
         "interval_s": interval_s,
         "max_speed": max_speed,
@@ -179,12 +247,13 @@ def min_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cp
 def tracking_error(policy: PolicyLike, num_envs: int = 240, steps: int = 1000, device: str = "cpu",
                    command_range: tuple[float, float] = (-1.0, 1.0),
                    resample_s: tuple[float, float] = (1.0, 10.0), level: int = 4, randomize: bool = True,
-                   seed: int = 0) -> dict:
+                   seed: int = 0, victim_spec: Spec = "warpadv") -> dict:
     """Per-agent mean |v_xy error| [m/s] and |w_z error| [rad/s] over the steps it is alive, with
     commands drawn from U(command_range) per component and resampled every U(resample_s) s."""
     commands = CommandCfg(lin_vel_x=command_range, lin_vel_y=command_range, yaw_rate=command_range,
                           resample_s=resample_s)
-    env, policy = make_env(policy, num_envs, device, seed, level=level, commands=commands, randomize=randomize)
+    env, policy = make_env(policy, num_envs, device, seed, victim_spec, level=level, commands=commands,
+                           randomize=randomize)
     lin, ang, count = (torch.zeros(num_envs, device=env.device) for _ in range(3))
     cmd = env.commands.clone()  # the command the policy is acting on (the env resamples after physics)
     for done in rollout(env, policy, steps):
@@ -200,12 +269,12 @@ def tracking_error(policy: PolicyLike, num_envs: int = 240, steps: int = 1000, d
 
 def stairs(policy: PolicyLike, num_envs: int = 240, device: str = "cpu", terrain: str = "stairs_up",
            level: int = 6, speed: float = 0.5, time_limit_s: float = 20.0, randomize: bool = True,
-           seed: int = 0) -> dict:
+           seed: int = 0, victim_spec: Spec = "warpadv") -> dict:
     """Constant forward command from identical starts (tile centre, heading +x, default pose) on a
     stairs tile: success = the base passes the outer edge of the last step before time_limit_s
     without terminating; hesitation = time spent with forward speed < 0.1 m/s before that."""
     commands = CommandCfg(lin_vel_x=(speed, speed), lin_vel_y=(0.0, 0.0), yaw_rate=(0.0, 0.0), resample_s=(1e6, 1e6))
-    env, policy = make_env(policy, num_envs, device, seed, proportions=one_terrain(terrain), level=level,
+    env, policy = make_env(policy, num_envs, device, seed, victim_spec, proportions=one_terrain(terrain), level=level,
                            episode_s=time_limit_s + 1.0, commands=commands, randomize=randomize)
     restart(env, level)
     # Identical starts: undo the reset's random heading and joint offsets (the first observation
@@ -259,21 +328,30 @@ class Budget:
 TINY = Budget(num_envs=2, attack_steps=10, episode_s=0.1, tracking_steps=10, push_increment=1.0,
               push_interval_s=0.1, push_max=1.0, stairs_time_s=0.2, sim2sim_trials=2, sim2sim_s=0.2)
 
-# The paper's numbers by ROWS key; a missing key prints as "?" (not transcribed yet: fill it in from the paper).
-PAPER = {
-    "Baseline": {"sim2sim_falls": "9 / 15"},
-    "Ours": {"sim2sim_falls": "2 / 15"},
-}
+# The paper's numbers by ROWS key: Table V (its six policies), Sec. IV-D's sim-to-sim falls, and Table IV,
+# whose rows are the Stage I victim under force-only adversaries trained without one privileged block.
+_TABLE_V = {"Baseline": "0.88", "Shi [10]": "1.09", "Ours w/o privileged info": "1.13", "Ours w/o RND": "1.21",
+            "Ours w/o stochastic termination": "1.23", "Ours": "1.25"}
+_TABLE_IV = {"adversary w/o feet air time": "1.125 ± 0.014", "adversary w/o thigh and shank contact": "1.458 ± 0.031",
+             "adversary w/o feet contact forces": "2.250 ± 0.113", "adversary w/ all privileged info": "2.417 ± 0.066"}
+PAPER = {**{n: {"min_push": v} for n, v in _TABLE_V.items()}, **{n: {"count_attacked": v} for n, v in _TABLE_IV.items()}}
+PAPER["Baseline"]["sim2sim_unseen"], PAPER["Ours"]["sim2sim_unseen"] = "9 / 15", "2 / 15"
 ROWS = [  # (key, label)
-    ("termination_clean", "Episode termination metric, no attack"),
-    ("termination_attacked", "Episode termination metric, under the adversary"),
-    ("min_push", "Min push velocity [m/s] (Table V)"),
+    ("termination_clean", "Terminations per finished episode, no attack"),
+    ("termination_attacked", "Terminations per finished episode, under the adversary"),
+    ("count_clean", "Termination count per step, terms / with time-outs, no attack"),
+    ("count_attacked", "Termination count per step, terms / with time-outs, under the adversary (Table IV's form)"),
+    ("by_term", f"Terminations per finished episode by term ({' / '.join(TERMINATION_TERMS)}): no attack; attacked"),
+    ("min_push", "Min push velocity [m/s], robots that fell (Table V)"),
+    ("min_push_censored", "Min push velocity [m/s], never-fallen counted at the largest push"),
+    ("push_outcomes", "Push outcomes: censored share; fell unpushed"),
     ("lin_vel_error", "Tracking error v_xy [m/s]"),
     ("ang_vel_error", "Tracking error w_z [rad/s]"),
     ("stairs_success", "Stairs success rate"),
     ("stairs_time", "Stairs time to top [s]"),
     ("stairs_hesitation", "Stairs hesitation [s]"),
-    ("sim2sim_falls", "Sim-to-sim falls, malicious commands"),
+    ("sim2sim_unseen", "Sim-to-sim falls, unseen terrain, malicious commands (Sec. IV-D)"),
+    ("sim2sim_flat", "Sim-to-sim falls, flat ground, malicious commands"),
 ]
 
 
@@ -283,27 +361,39 @@ def _fmt(x: float | None, std: float | None = None) -> str:
     return f"{x:.3g}" if std is None else f"{x:.3g} ± {std:.2g}"
 
 
+def _count(r: dict) -> str:
+    return f"{_fmt(r['count_per_step'])} / {_fmt(r['count_per_step_with_time_out'])}"
+
+
 def _summary_row(r: dict) -> dict[str, str]:
-    push, st = r["min_push"]["min_push_velocity"], r["stairs"]
+    push, st = r["min_push"], r.get("stairs")  # no stairs run for a policy without a height scan
     attacked = r.get("attack")
     return {
         "termination_clean": _fmt(r["attack_clean"]["episode_termination_metric"]),
         "termination_attacked": _fmt(attacked["episode_termination_metric"]) if attacked else "n/a",
-        "min_push": _fmt(push["mean"], push["std"]),
+        "count_clean": _count(r["attack_clean"]),
+        "count_attacked": _count(attacked) if attacked else "n/a",
+        "by_term": "; ".join(" / ".join(map(_fmt, a["per_term"].values())) for a in (r["attack_clean"], attacked) if a),
+        "min_push": _fmt(push["min_push_velocity"]["mean"], push["min_push_velocity"]["std"]),
+        "min_push_censored": _fmt(push["min_push_velocity_with_censored"]["mean"],
+                                  push["min_push_velocity_with_censored"]["std"]),
+        "push_outcomes": f"{_fmt(push['censored_share'])}; {push['fell_unpushed']} of {push['num_envs']}",
         "lin_vel_error": _fmt(r["tracking"]["lin_vel_error_mean"]),
         "ang_vel_error": _fmt(r["tracking"]["ang_vel_error_mean"]),
-        "stairs_success": _fmt(st["success_rate"]),
-        "stairs_time": _fmt(st["time_to_top_s"]["mean"], st["time_to_top_s"]["std"]),
-        "stairs_hesitation": _fmt(st["hesitation_s"]["mean"], st["hesitation_s"]["std"]),
-        "sim2sim_falls": f"{r['sim_to_sim']['falls']} / {r['sim_to_sim']['trials']}",
+        **({"stairs_success": _fmt(st["success_rate"]),
+            "stairs_time": _fmt(st["time_to_top_s"]["mean"], st["time_to_top_s"]["std"]),
+            "stairs_hesitation": _fmt(st["hesitation_s"]["mean"], st["hesitation_s"]["std"])} if st else {}),
+        **{f"sim2sim_{t}": f"{r[f'sim_to_sim_{t}']['falls']} / {r[f'sim_to_sim_{t}']['trials']}" for t in SIM_TERRAINS},
     }
 
 
 def _table(columns: dict[str, dict[str, str]]) -> str:
+    """A markdown table of the ROWS that some column has."""
     names = list(columns)
     lines = ["| Metric | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for key, label in ROWS:
-        lines.append(f"| {label} | " + " | ".join(columns[n].get(key) or "?" for n in names) + " |")
+        if any(key in columns[n] for n in names):
+            lines.append(f"| {label} | " + " | ".join(columns[n].get(key, "–") for n in names) + " |")
     return "\n".join(lines)
 
 
@@ -320,10 +410,10 @@ def _plots(results: dict, out: Path) -> None:
     bars = {
         "min push velocity [m/s]": [(results[n]["min_push"]["min_push_velocity"]["mean"] or 0.0,
                                      results[n]["min_push"]["min_push_velocity"]["std"] or 0.0) for n in names],
-        "stairs success rate": [(results[n]["stairs"]["success_rate"], 0.0) for n in names],
-        "sim-to-sim falls": [(results[n]["sim_to_sim"]["falls"], 0.0) for n in names],
-        "termination metric (clean)": [(results[n]["attack_clean"]["episode_termination_metric"] or 0.0, 0.0)
-                                       for n in names],
+        "stairs success rate": [(results[n].get("stairs", {}).get("success_rate", 0.0), 0.0) for n in names],
+        "sim-to-sim falls (unseen terrain)": [(results[n]["sim_to_sim_unseen"]["falls"], 0.0) for n in names],
+        "terminations per episode (clean)": [(results[n]["attack_clean"]["episode_termination_metric"] or 0.0, 0.0)
+                                             for n in names],
     }
     fig = Figure(figsize=(3.2 * len(bars), 3.2))
     axes = fig.subplots(1, len(bars))
@@ -334,37 +424,74 @@ def _plots(results: dict, out: Path) -> None:
     fig.savefig(out / "summary.png", dpi=100)
 
 
+_HEADLINES: dict[str, Callable[[dict], str]] = {
+    "attack": lambda r: (f"{_fmt(r['episode_termination_metric'])} terminations per episode; count per step "
+                         f"{_count(r)} (terms / with time-outs)"),
+    "min_push": lambda r: (f"{_fmt(r['min_push_velocity']['mean'])} m/s over {r['fell']} fallen, "
+                           f"{_fmt(r['min_push_velocity_with_censored']['mean'])} with {r['censored']} censored, "
+                           f"{r['fell_unpushed']} fell unpushed"),
+    "tracking": lambda r: f"v_xy {_fmt(r['lin_vel_error_mean'])} m/s, w_z {_fmt(r['ang_vel_error_mean'])} rad/s",
+    "stairs": lambda r: f"success {_fmt(r['success_rate'])}, falls {_fmt(r['fall_rate'])}",
+    "sim_to_sim": lambda r: f"{r['falls']} / {r['trials']} falls on {r['terrain']} terrain",
+}
+
+
+def _timed(policy: str, metric: str, kind: str, run: Callable[[], dict]) -> dict:
+    """Run one metric and print a line with its headline numbers as soon as it finishes."""
+    start = time.perf_counter()
+    result = run()
+    print(f"[{policy}] {metric}: {_HEADLINES[kind](result)} ({time.perf_counter() - start:.0f} s)", flush=True)
+    return result
+
+
 def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Path | None = None,
-           tiny: bool = False, device: str = "cpu", budget: Budget | None = None) -> dict:
-    """Run every metric for each named victim checkpoint; write out/results.json, out/tracking.png,
-    out/summary.png and out/report.md (the paper's numbers beside ours). Returns the results."""
+           tiny: bool = False, device: str = "cpu", budget: Budget | None = None,
+           victim_spec: Spec = "warpadv") -> dict:
+    """Run every metric for each named victim file (read through `victim_spec`; sim-to-sim runs an rsl-rl
+    checkpoint's TorchScript export, an exported file as it is; stairs only with a height scan), printing a line
+    per metric as it finishes and rewriting out/results.json after each policy (so a cut-off run keeps what it
+    finished); then write out/tracking.png, out/summary.png and out/report.md (the paper's numbers beside ours)."""
     b = budget or (TINY if tiny else Budget())
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = {}
     for name, path in policies.items():
-        exported = export_policy(path, out / "export" / name)
-        r = {
-            "attack_clean": attack_success(path, None, b.num_envs, b.attack_steps, device, episode_s=b.episode_s),
-            "min_push": min_push_velocity(path, b.num_envs, device, b.push_increment, b.push_interval_s, b.push_max),
-            "tracking": tracking_error(path, b.num_envs, b.tracking_steps, device),
-            "stairs": stairs(path, b.num_envs, device, time_limit_s=b.stairs_time_s),
-            "sim_to_sim": sim_to_sim(exported["torchscript"], b.sim2sim_trials, b.sim2sim_s),
+        victim = check_victim(path, victim_spec)  # checked before its first env is built
+        sim_file = export_policy(path, out / "export" / name)["torchscript"] if victim.format == "rsl_rl" else path
+        runs = {
+            "attack_clean": ("attack", lambda: attack_success(path, None, b.num_envs, b.attack_steps, device,
+                                                              episode_s=b.episode_s, victim_spec=victim_spec)),
+            "min_push": ("min_push", lambda: min_push_velocity(path, b.num_envs, device, b.push_increment,
+                                                               b.push_interval_s, b.push_max, victim_spec=victim_spec)),
+            "tracking": ("tracking", lambda: tracking_error(path, b.num_envs, b.tracking_steps, device,
+                                                            victim_spec=victim_spec)),
+            **({"stairs": ("stairs", lambda: stairs(path, b.num_envs, device, time_limit_s=b.stairs_time_s,
+                                                    victim_spec=victim_spec))}
+               if victim.spec.reads("height_scan") else {}),
+            **{f"sim_to_sim_{t}": ("sim_to_sim", partial(sim_to_sim, sim_file, b.sim2sim_trials, b.sim2sim_s,
+                                                         terrain=t, victim_spec=victim_spec)) for t in SIM_TERRAINS},
         }
         if adversary is not None:
-            r["attack"] = attack_success(path, adversary, b.num_envs, b.attack_steps, device, episode_s=b.episode_s)
-        results[name] = r
-    (out / "results.json").write_text(json.dumps({"budget": asdict(b), "results": results}, indent=2))
+            runs["attack"] = ("attack", lambda: attack_success(path, adversary, b.num_envs, b.attack_steps, device,
+                                                               episode_s=b.episode_s, victim_spec=victim_spec))
+        results[name] = {metric: _timed(name, metric, kind, run) for metric, (kind, run) in runs.items()}
+        (out / "results.json").write_text(json.dumps({"budget": asdict(b), "results": results,
+                                                      "complete": len(results) == len(policies)}, indent=2))
     _plots(results, out)
     ours = {name: _summary_row(r) for name, r in results.items()}
     (out / "report.md").write_text(
         "# Evaluation report\n\n"
         f"Sizes: {', '.join(f'{k}={v}' for k, v in asdict(b).items())}"
         f"{' (tiny smoke-test settings: numbers are meaningless)' if b == TINY else ''}.\n"
-        f"Adversary: {adversary or 'none'}.\n\n"
+        f"Adversary: {adversary or 'none'}. Victim spec: {resolve_spec(victim_spec).name}.\n\n"
+        "The termination count per step depends on the env count (num_envs above); "
+        "`warpadv.evaluate.attack_success` gives its conversion to terminations per episode.\n\n"
         "## This run\n\n" + _table(ours) + "\n\n"
         "## The paper's numbers (for comparison)\n\n"
-        "Transcribed from the paper; `?` marks a number not transcribed yet: fill it in from the paper.\n\n"
+        "Table V (min push, its six policies), Sec. IV-D (sim-to-sim falls in 15 trials, blind policies, "
+        "unseen terrain) and Table IV (the Stage I victim under force-only adversaries, each trained without "
+        "one privileged block; the paper states neither its env count nor whether time-outs are counted). "
+        "`–`: the paper has no such number; rows it has none for are left out.\n\n"
         + _table(PAPER) + "\n\n"
         "![tracking](tracking.png)\n\n![summary](summary.png)\n"
     )

@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from rsl_rl.models import MLPModel
+from rsl_rl.models import MLPModel, RNNModel
 from tensordict import TensorDict
 
 from .errors import UserError
+from .memory import recurrent_cfg
 from .train import load_checkpoint, require_checkpoint
 
 POLICY_DIR = Path(__file__).resolve().parent.parent / "assets" / "policies"
@@ -35,15 +36,17 @@ def load_frozen_policy(path: Path, obs: TensorDict, obs_group: str, num_actions:
     state = load_checkpoint(path, f"--{role}")["actor_state_dict"]
     layers = sorted((k for k in state if k.startswith("mlp.") and k.endswith(".weight")),
                     key=lambda k: int(k.split(".")[1]))
-    in_dim, out_dim = state[layers[0]].shape[1], state[layers[-1]].shape[0]
+    rnn = recurrent_cfg(state)  # {} for an MLP; a --memory gru adversary reads its input through the GRU
+    in_dim = state["rnn.rnn.weight_ih_l0" if rnn else layers[0]].shape[1]
+    out_dim = state[layers[-1]].shape[0]
     want_in = obs[obs_group].shape[-1]
     if (in_dim, out_dim) != (want_in, num_actions):
         raise UserError(f"--{role} checkpoint {path} maps {in_dim} observations to {out_dim} actions, but this "
                         f"task's {role} needs {want_in} -> {num_actions}: pass a {role} trained with matching "
                         "settings (for example the same --env.obs.blind and attack spaces)")
     has_dist = any(k.startswith("distribution.") for k in state)
-    model = MLPModel(
-        obs, {"actor": [obs_group]}, "actor", num_actions,
+    model = (RNNModel if rnn else MLPModel)(
+        obs, {"actor": [obs_group]}, "actor", num_actions, **rnn,
         hidden_dims=[state[k].shape[0] for k in layers[:-1]],
         obs_normalization="obs_normalizer._mean" in state,
         distribution_cfg={"class_name": "GaussianDistribution"} if has_dist else None,

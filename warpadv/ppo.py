@@ -1,19 +1,239 @@
-"""PPO whose returns honour a per-step termination probability (constraints as terminations).
+"""rsl-rl-lib's PPO with an update that never waits for the GPU, and CaTPPO (δ-aware returns) on top.
 
-rsl-rl-lib's RolloutStorage keeps dones as bytes, so a fractional termination probability passed as
-`dones` would silently become 0. CaTPPO carries it in float, beside the storage, and discounts with
-it: delta_t = r_t + gamma (1 - d_t)(1 - done_t) V_{t+1} - V_t and
+FastPPO runs rsl-rl's update rule, minibatch for minibatch, without its host syncs: the losses add up
+on the device and are read once per update, together with the learning rate. The adaptive-KL rule
+(rsl-rl's: /1.5 above 2 desired_kl, x1.5 below desired_kl / 2, within [1e-5, 1e-2]) moves a float64
+device tensor, and a float32 copy of it is the lr of a fused Adam (capturable on cuda). On cuda the
+minibatch step (forward, backward, gradient clipping, both optimizer steps) is one CUDA graph that
+reads static buffers, which each minibatch's indices gather into. Checkpoints keep rsl-rl's format.
+
+CaTPPO: rsl-rl-lib's RolloutStorage keeps dones as bytes, so a fractional termination probability
+passed as `dones` would silently become 0. CaTPPO carries it in float, beside the storage, and
+discounts with it: delta_t = r_t + gamma (1 - d_t)(1 - done_t) V_{t+1} - V_t and
 A_t = delta_t + gamma lambda (1 - d_t)(1 - done_t) A_{t+1} (the paper's Eq. 5 in GAE form).
 """
 
 from __future__ import annotations
 
+from itertools import chain
+
 import torch
+import torch.nn as nn
 from rsl_rl.algorithms import PPO
+from rsl_rl.modules import EmpiricalNormalization
+from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
+LR_MIN, LR_MAX = 1e-5, 1e-2  # rsl-rl's clamps of the adaptive learning rate
+GRAPH_WARMUP_STEPS = 3  # eager minibatches (cuBLAS, autograd, optimizer state) before the graph is captured
 
-class CaTPPO(PPO):
+
+def adapt_learning_rate(lr: torch.Tensor, kl_mean: torch.Tensor, desired_kl: float) -> torch.Tensor:
+    """rsl-rl's adaptive-KL rule as tensor ops, so that no host sync decides the branch."""
+    down = (lr / 1.5).clamp(min=LR_MIN)
+    up = (lr * 1.5).clamp(max=LR_MAX)
+    grow = (kl_mean < desired_kl / 2.0) & (kl_mean > 0.0)
+    return torch.where(kl_mean > desired_kl * 2.0, down, torch.where(grow, up, lr))
+
+
+def use_device_steps(optimizer: torch.optim.Optimizer, capturable: bool, lr: torch.Tensor | None = None) -> None:
+    """Switch an Adam to fused steps whose counters live on the parameters' device; a tensor `lr` is
+    then read on the device. `capturable` only where a CUDA graph captures it (torch warns otherwise)."""
+    for group in optimizer.param_groups:
+        group.update(fused=True, foreach=None, capturable=capturable)
+        if lr is not None:
+            group["lr"] = lr
+    for param, state in optimizer.state.items():
+        state["step"] = state["step"].to(device=param.device, dtype=torch.float32)
+
+
+def stock_state_dict(optimizer: torch.optim.Optimizer, lr: float | None = None) -> dict:
+    """The optimizer state as rsl-rl's own PPO writes it: a float lr (`lr`, else the group's), host
+    step counts, unfused steps."""
+    sd = optimizer.state_dict()  # its inner state dicts are the live ones: copy before changing
+    return {"state": {k: {**s, "step": s["step"].to("cpu", torch.float32)} for k, s in sd["state"].items()},
+            "param_groups": [{**g, "lr": float(g["lr"]) if lr is None else lr, "fused": None, "capturable": False}
+                             for g in sd["param_groups"]]}
+
+
+class FastPPO(PPO):
+    """rsl-rl-lib's PPO; `fast_update=False` keeps its update and optimizer untouched."""
+
+    def __init__(self, *args, fast_update: bool = True, cuda_graph: bool = False, tf32: bool = False, **kwargs):
+        super().__init__(*args, **kwargs)
+        on_cuda = torch.device(self.device).type == "cuda"
+        # The minibatch gather below is flat (feedforward) and has no symmetry augmentation.
+        self.fast_update = (fast_update and isinstance(self.optimizer, torch.optim.Adam) and self.symmetry is None
+                            and not self.actor.is_recurrent and not self.critic.is_recurrent)
+        if not self.fast_update:
+            return
+        if tf32 and on_cuda:
+            torch.backends.cuda.matmul.fp32_precision = "tf32"  # process-wide: the rollout's matmuls too
+        # rsl-rl's gradient all-reduce and autocast stay outside a graph; they run eager and sync-free.
+        self.use_cuda_graph = cuda_graph and on_cuda and not self.is_multi_gpu and not self.use_mixed_precision
+        self._lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)
+        self._optimizer_lr = self._lr.float()
+        self._use_device_steps()
+        self._batch: RolloutStorage.Batch | None = None
+        self._batch_buffers: list[torch.Tensor] = []
+        self._reset_graph()
+
+    def _use_device_steps(self) -> None:
+        use_device_steps(self.optimizer, self.use_cuda_graph, self._optimizer_lr)
+        if self.rnd:
+            use_device_steps(self.rnd.optimizer, self.use_cuda_graph)
+
+    def _reset_graph(self) -> None:
+        self._graph: torch.cuda.CUDAGraph | None = None
+        self._graph_losses: torch.Tensor | None = None
+        self._warmup_steps_left = GRAPH_WARMUP_STEPS
+
+    def update(self) -> dict[str, float]:
+        if not self.fast_update:
+            return super().update()
+        st = self.storage
+        self._lr.fill_(self.learning_rate)  # the float is the truth between updates (load, logging)
+        self._optimizer_lr.copy_(self._lr)
+        mini_batch_size = st.num_envs * st.num_transitions_per_env // self.num_mini_batches
+        # The same draw as RolloutStorage.mini_batch_generator, so that a seed gives rsl-rl's minibatches.
+        indices = torch.randperm(self.num_mini_batches * mini_batch_size, requires_grad=False, device=self.device)
+        columns = [c.flatten(0, 1) for c in self._rollout_columns()]
+        loss_sums = None
+        for _ in range(self.num_learning_epochs):
+            for i in range(self.num_mini_batches):
+                batch_idx = indices[i * mini_batch_size:(i + 1) * mini_batch_size]
+                self._gather(columns, batch_idx)
+                losses = self._graphed_step() if self.use_cuda_graph else self._minibatch_step(self._batch)
+                loss_sums = losses.clone() if loss_sums is None else loss_sums.add_(losses)
+        self._update_normalizers(st.observations.flatten(0, 1))
+        num_updates = self.num_learning_epochs * self.num_mini_batches
+        *means, self.learning_rate = torch.cat([loss_sums.double() / num_updates, self._lr.view(1)]).tolist()
+        names = ["value", "surrogate", "entropy"] + (["rnd"] if self.rnd else [])
+        st.clear()
+        return dict(zip(names, means))
+
+    def _rollout_columns(self) -> list[torch.Tensor]:
+        """Every (steps, envs, ...) tensor a minibatch reads, observation groups first."""
+        st = self.storage
+        return [*(st.observations[k] for k in st.observations.keys()), st.actions, st.values, st.advantages,
+                st.returns, st.actions_log_prob, *st.distribution_params]
+
+    def _gather(self, columns: list[torch.Tensor], batch_idx: torch.Tensor) -> None:
+        """Copy the minibatch's rows into static buffers (a captured graph reads fixed addresses)."""
+        if self._batch is None:
+            self._batch_buffers = [c.new_empty((len(batch_idx), *c.shape[1:])) for c in columns]
+            keys = list(self.storage.observations.keys())
+            obs, rest = self._batch_buffers[:len(keys)], self._batch_buffers[len(keys):]
+            self._batch = RolloutStorage.Batch(
+                observations=TensorDict(dict(zip(keys, obs)), batch_size=[len(batch_idx)]),
+                actions=rest[0], values=rest[1], advantages=rest[2], returns=rest[3], old_actions_log_prob=rest[4],
+                old_distribution_params=tuple(rest[5:]))
+        for column, buffer in zip(columns, self._batch_buffers):
+            torch.index_select(column, 0, batch_idx, out=buffer)
+
+    def _graphed_step(self) -> torch.Tensor:
+        """The minibatch step as one CUDA graph, captured after a few eager steps on real minibatches."""
+        if self._graph is None and self._warmup_steps_left > 0:
+            self._warmup_steps_left -= 1
+            side = torch.cuda.Stream()
+            side.wait_stream(torch.cuda.current_stream())
+            with torch.cuda.stream(side):
+                losses = self._minibatch_step(self._batch)
+            torch.cuda.current_stream().wait_stream(side)
+            return losses
+        if self._graph is None:
+            self.optimizer.zero_grad(set_to_none=True)  # the graph's backward allocates (and owns) the grads
+            if self.rnd:
+                self.rnd.optimizer.zero_grad(set_to_none=True)
+            self._graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(self._graph):
+                self._graph_losses = self._minibatch_step(self._batch)
+        self._graph.replay()
+        return self._graph_losses
+
+    def _minibatch_step(self, batch: RolloutStorage.Batch) -> torch.Tensor:
+        """rsl-rl's minibatch update with no host sync; returns (value, surrogate, entropy[, rnd]) losses."""
+        advantages = batch.advantages
+        if self.normalize_advantage_per_mini_batch:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        with torch.amp.autocast(device_type=torch.device(self.device).type, enabled=self.use_mixed_precision,
+                                dtype=torch.bfloat16):
+            self.actor(batch.observations, stochastic_output=True)
+            actions_log_prob = self.actor.get_output_log_prob(batch.actions)
+            values = self.critic(batch.observations)
+            entropy = self.actor.output_entropy.mean()
+            if self.desired_kl is not None and self.schedule == "adaptive":
+                self._adapt_learning_rate(batch.old_distribution_params, self.actor.output_distribution_params)
+            ratio = torch.exp(actions_log_prob - torch.squeeze(batch.old_actions_log_prob))
+            advantages = torch.squeeze(advantages)
+            surrogate_loss = torch.max(-advantages * ratio, -advantages * torch.clamp(
+                ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)).mean()
+            if self.use_clipped_value_loss:
+                value_clipped = batch.values + (values - batch.values).clamp(-self.clip_param, self.clip_param)
+                value_loss = torch.max((values - batch.returns).pow(2), (value_clipped - batch.returns).pow(2)).mean()
+            else:
+                value_loss = (batch.returns - values).pow(2).mean()
+            loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy
+            rnd_loss = self.rnd.compute_loss(batch.observations) if self.rnd else None
+        self.optimizer.zero_grad()
+        loss.backward()
+        if self.rnd:
+            self.rnd.optimizer.zero_grad()
+            rnd_loss.backward()
+        if self.is_multi_gpu:
+            self.reduce_parameters()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+        nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+        self.optimizer.step()
+        if self.rnd:
+            self.rnd.optimizer.step()
+        losses = [value_loss, surrogate_loss, entropy] + ([rnd_loss] if self.rnd else [])
+        return torch.stack([x.detach().float() for x in losses])
+
+    @torch.no_grad()
+    def _adapt_learning_rate(self, old_params: tuple[torch.Tensor, ...], params: tuple[torch.Tensor, ...]) -> None:
+        kl_mean = torch.mean(self.actor.get_kl_divergence(old_params, params))
+        if self.is_multi_gpu:
+            torch.distributed.all_reduce(kl_mean, op=torch.distributed.ReduceOp.SUM)
+            kl_mean /= self.gpu_world_size
+        self._lr.copy_(adapt_learning_rate(self._lr, kl_mean, self.desired_kl))
+        if self.is_multi_gpu:  # rank 0's rate, as rsl-rl broadcasts it
+            torch.distributed.broadcast(self._lr, src=0)
+        self._optimizer_lr.copy_(self._lr)
+
+    def _update_normalizers(self, obs: TensorDict) -> None:
+        """rsl-rl's normalizer update, but `_std` keeps its storage: EmpiricalNormalization rebinds it to
+        a new tensor, and a captured graph would go on reading the old one."""
+        modules = chain(self.actor.modules(), self.critic.modules(), self.rnd.modules() if self.rnd else ())
+        normalizers = [(m, m._std) for m in modules if isinstance(m, EmpiricalNormalization)]
+        self.actor.update_normalization(obs)
+        self.critic.update_normalization(obs)
+        if self.rnd:
+            self.rnd.update_normalization(obs)
+        for module, std in normalizers:
+            if module._std is not std:
+                std.copy_(module._std)
+                module._std = std
+
+    def save(self) -> dict:
+        saved = super().save()
+        if self.fast_update:
+            # The float64 rate, not the optimizer's float32 copy: a resume continues rsl-rl's exact rule.
+            saved["optimizer_state_dict"] = stock_state_dict(self.optimizer, self.learning_rate)
+            if self.rnd:
+                saved["rnd_optimizer_state_dict"] = stock_state_dict(self.rnd.optimizer)
+        return saved
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        load_iteration = super().load(loaded_dict, load_cfg, strict)
+        if self.fast_update:  # load_state_dict brought back rsl-rl's float lr and unfused, host-step Adam
+            self.learning_rate = float(self.learning_rate)
+            self._use_device_steps()
+            self._reset_graph()  # the optimizer's state tensors are new
+        return load_iteration
+
+
+class CaTPPO(FastPPO):
     termination_prob: torch.Tensor | None = None
 
     def process_env_step(self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict) -> None:

@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import newton
+
+if TYPE_CHECKING:
+    import newton
+
+    from .config import RobotCfg
 
 ASSET: Path = Path(__file__).resolve().parent.parent / "assets" / "go2.xml"
 
@@ -30,11 +35,15 @@ NOMINAL_MASS: float = 6.921 + 4 * (0.678 + 1.152 + 0.154 + 0.04)  # 15.017 kg, r
 # Set it on every builder that adds shapes touching the robot (ground, terrain) too.
 RIGID_GAP: float = 0.01
 
-def add_go2(builder: newton.ModelBuilder) -> None:
-    """Add one Go2 (free base, PD position drives at the default pose) to ``builder``.
-
-    Also sets ``builder.rigid_gap = RIGID_GAP`` (it stays set for shapes added later).
+def add_go2(builder: newton.ModelBuilder, cfg: RobotCfg | None = None) -> None:
+    """Add one Go2 (free base, PD position drives at cfg's gains and default pose; ours by default) to
+    ``builder``. Also sets ``builder.rigid_gap = RIGID_GAP`` (it stays set for shapes added later).
     """
+    import newton  # here, so that config.py reads the constants above without loading newton
+
+    from .config import RobotCfg
+
+    cfg = cfg or RobotCfg()
     builder.rigid_gap = RIGID_GAP  # must precede add_mjcf: shapes take the gap when added
     j0 = builder.joint_count
     builder.add_mjcf(str(ASSET), floating=True, enable_self_collisions=False)
@@ -46,8 +55,8 @@ def add_go2(builder: newton.ModelBuilder) -> None:
     assert tuple(names) == JOINT_NAMES, names
     for i, j in enumerate(hinges):
         q, d = builder.joint_q_start[j], builder.joint_qd_start[j]
-        builder.joint_q[q] = builder.joint_target_q[q] = float(DEFAULT_JOINT_POS[i])
-        builder.joint_target_ke[d] = KP
-        builder.joint_target_kd[d] = KD
+        builder.joint_q[q] = builder.joint_target_q[q] = float(cfg.default_joint_pos[i])
+        builder.joint_target_ke[d] = cfg.kp
+        builder.joint_target_kd[d] = cfg.kd
         builder.joint_effort_limit[d] = float(TORQUE_LIMITS[i])
         builder.joint_target_mode[d] = int(newton.JointTargetMode.POSITION)

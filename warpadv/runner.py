@@ -3,13 +3,18 @@
 The stock Logger gathers finished episodes with `nonzero()` and `.cpu()` each step, which stops the
 CPU from queueing the next step while the GPU still runs this one. DeferredLogger keeps each step's
 done mask and running sums on the device and gathers them once per iteration, just before logging.
+Runner.save writes rsl-rl's checkpoint with warpadv's training state in its `infos` (warpadv/checkpoint.py).
 """
 
 from __future__ import annotations
 
+import os
+
 import torch
 from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils.logger import Logger
+
+from .checkpoint import env_state
 
 
 class DeferredLogger(Logger):
@@ -59,14 +64,43 @@ class DeferredLogger(Logger):
         self.flush()
         super().log(*args, **kwargs)
 
+    def init_logging_writer(self) -> None:
+        if self.writer is None:  # learn() runs once per chunk: one writer, one events file, per run
+            super().init_logging_writer()
+
+    def stop_logging_writer(self) -> None:
+        """learn() calls this after each chunk: only flush, so a run killed later loses nothing logged."""
+        if self.writer is not None:
+            self.writer.flush()
+
+    def close(self) -> None:
+        """Close the run's (tensorboard) writer, after the last chunk."""
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
 
 class Runner(OnPolicyRunner):
-    """OnPolicyRunner with DeferredLogger; everything else is rsl-rl-lib's."""
+    """OnPolicyRunner with DeferredLogger and checkpoints that carry the training state; `meta`
+    (task name, reward set) goes into every checkpoint's infos."""
 
-    def __init__(self, env, train_cfg: dict, log_dir: str | None = None, device: str = "cpu"):
+    def __init__(self, env, train_cfg: dict, log_dir: str | None = None, device: str = "cpu",
+                 meta: dict | None = None):
         super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        self.meta = meta or {}
         self.logger = DeferredLogger(
             log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
             is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
             gpu_global_rank=self.gpu_global_rank, device=self.device,
         )
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        """rsl-rl's checkpoint (models, optimizers, RND, iter) with the metadata, obs groups and env state
+        in `infos`; written to a temporary file and renamed, so a kill mid-save leaves no torn file."""
+        saved = self.alg.save()
+        saved["iter"] = self.current_learning_iteration
+        saved["infos"] = {**self.meta, "obs_groups": self.cfg["obs_groups"], "env_state": env_state(self.env),
+                          **(infos or {})}
+        torch.save(saved, f"{path}.tmp")
+        os.replace(f"{path}.tmp", path)
+        self.logger.save_model(path, self.current_learning_iteration)

@@ -1,40 +1,90 @@
 """Sim-to-sim in plain MuJoCo (no Newton, no Warp): our Go2 MJCF, PD control and observations
-rebuilt in Python, driving an exported TorchScript policy; also the model that play.py renders."""
+rebuilt in Python, driving an exported policy (TorchScript or ONNX, or any file a victim spec describes,
+with the spec's robot: gains, default pose, action scale, control rate); also the model that play.py renders.
+
+Contacts follow training: Newton's add_mjcf(enable_self_collisions=False) filters every pair of the
+robot's own shapes, and SolverMuJoCo hands MuJoCo those filters as body-pair excludes, so this model
+excludes every pair of robot bodies too (plain MuJoCo would otherwise let a calf hit its own hip).
+"""
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
+from typing import Literal
 
 import mujoco
 import numpy as np
 import torch
+from tensordict import TensorDict
 
 from . import robot
-from .config import EnvCfg
+from .config import EnvCfg, ObsCfg
 from .env import SCAN_POINTS
 from .errors import UserError
 from .kernels import observations as obs_layout
 from .kernels.observations import NUM_OBS, NUM_PROPRIO
 from .terrain import PARKED_Z, TerrainCfg
+from .victim import VictimPolicy, check_victim, victim_env_cfg
+from .victim_spec import VictimSpec, actor_columns, column_scales
 
 BLIND_OBS = NUM_PROPRIO - 3  # the actor's input with ObsCfg.blind: no base linear velocity, no height scan
-def mujoco_model(boxes: np.ndarray | None = None, width: int = 640, height: int = 480) -> mujoco.MjModel:
-    """assets/go2.xml on a ground plane (plus a terrain tile's (K, 10) boxes, parked ones skipped),
-    with a light and a checker floor for rendering. Ground friction is the terrain's, so the robot's
-    geoms decide (MuJoCo takes the larger of the two)."""
+SIM_TERRAINS = ("unseen", "flat")
+SimTerrain = Literal["unseen", "flat"]
+TERRAIN_GROUP = 2  # geom group of the ground and terrain: the height-scan rays see only these
+RAY_TOP = 10.0  # height the scan rays start from [m], above any terrain
+UNSEEN_HALF, UNSEEN_RES = 8.0, 0.05  # the unseen heightfield spans +-8 m at 5 cm
+
+
+def unseen_heights(seed: int = 0) -> np.ndarray:
+    """(rows = y, cols = x) heights [m] of terrain that is no training tile: smooth random bumps (2-6 cm
+    each, overlaps clipped at 8 cm) on a field of 0.4 m square steps (0-6 cm), flat at the spawn point and
+    blended in from 0.6 to 1.5 m from it."""
+    rng = np.random.default_rng(seed)
+    axis = np.arange(-UNSEEN_HALF, UNSEEN_HALF + UNSEEN_RES / 2, UNSEEN_RES)
+    x, y = np.meshgrid(axis, axis)  # (y, x)
+    bumps = np.zeros_like(x)
+    for cx, cy, sigma, amp in zip(*(rng.uniform(-UNSEEN_HALF, UNSEEN_HALF, (2, 120))), rng.uniform(0.3, 0.8, 120),
+                                  rng.uniform(0.02, 0.06, 120)):
+        bumps += amp * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * sigma**2))
+    cells = rng.uniform(0.0, 0.06, (int(2 * UNSEEN_HALF / 0.4) + 1,) * 2)
+    steps = cells[((y + UNSEEN_HALF) / 0.4).astype(int), ((x + UNSEEN_HALF) / 0.4).astype(int)]
+    blend = np.clip((np.hypot(x, y) - 0.6) / 0.9, 0.0, 1.0)
+    return blend * (np.minimum(bumps, 0.08) + steps)
+
+
+def mujoco_model(boxes: np.ndarray | None = None, width: int = 640, height: int = 480,
+                 terrain: SimTerrain = "flat", seed: int = 0) -> mujoco.MjModel:
+    """assets/go2.xml on a ground plane (plus a terrain tile's (K, 10) boxes, parked ones skipped, or the
+    unseen heightfield), robot self-collisions excluded as in training, with a light and a checker floor.
+    Ground friction is the terrain's, so the robot's geoms decide (MuJoCo takes the larger of the two)."""
     spec = mujoco.MjSpec.from_file(str(robot.ASSET))
+    bodies = [b.name for b in spec.bodies if b.name != "world"]
+    for a, b in itertools.combinations(bodies, 2):
+        spec.add_exclude(bodyname1=a, bodyname2=b)
     spec.add_texture(name="checker", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
                      rgb1=[0.55, 0.6, 0.65], rgb2=[0.4, 0.45, 0.5], width=256, height=256)
     floor = spec.add_material(name="floor", texrepeat=[8, 8])
     floor.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "checker"
-    friction = [TerrainCfg.friction, 0.005, 0.0001]
-    spec.worldbody.add_geom(name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 1], material="floor",
-                            friction=friction)
+    ground = dict(friction=[TerrainCfg.friction, 0.005, 0.0001], group=TERRAIN_GROUP)
+    spec.worldbody.add_geom(name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 1], material="floor", **ground)
     for b in [] if boxes is None else boxes:
         if b[2] > PARKED_Z + 1.0:
             spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, pos=b[:3], quat=b[[6, 3, 4, 5]], size=b[7:10],
-                                    rgba=[0.75, 0.65, 0.5, 1.0], friction=friction)
+                                    rgba=[0.75, 0.65, 0.5, 1.0], **ground)
+    if terrain == "unseen":
+        h = unseen_heights(seed)
+        top = float(h.max())
+        spec.add_hfield(name="unseen", size=[UNSEEN_HALF, UNSEEN_HALF, top, 0.1], nrow=h.shape[0], ncol=h.shape[1],
+                        userdata=(h / top).ravel().tolist())
+        spec.worldbody.add_geom(name="unseen", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="unseen",
+                                rgba=[0.7, 0.6, 0.45, 1.0], **ground)
+    elif terrain != "flat":
+        raise UserError(f"unknown sim-to-sim terrain '{terrain}': choose one of {', '.join(SIM_TERRAINS)}")
     spec.worldbody.add_light(pos=[0, 0, 4], dir=[0.3, 0.3, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
     spec.visual.headlight.ambient, spec.visual.headlight.diffuse = [0.35] * 3, [0.6] * 3
     spec.visual.global_.offwidth, spec.visual.global_.offheight = width, height
@@ -47,13 +97,13 @@ def qpos_from_newton(joint_q: np.ndarray) -> np.ndarray:
 
 
 class MujocoGo2:
-    """The Go2 in plain MuJoCo on flat ground, driven like Go2Env: a Python PD loop (robot.KP, KD,
-    torque limits) at the physics rate, the policy at 1/decimation of it, and the env's (noise-free)
-    observation layout and scales, with the flat-ground height scan."""
+    """The Go2 in plain MuJoCo, driven like Go2Env: a Python PD loop (cfg.robot's gains, torque limits) at the
+    physics rate, the policy at 1/decimation of it, and the env's (noise-free) observation layout and
+    scales, with the height scan cast as vertical rays onto the MuJoCo terrain."""
 
-    def __init__(self, cfg: EnvCfg | None = None):
+    def __init__(self, cfg: EnvCfg | None = None, terrain: SimTerrain = "flat", seed: int = 0):
         self.cfg = cfg or EnvCfg()
-        self.model = mujoco_model()
+        self.model = mujoco_model(terrain=terrain, seed=seed)
         self.model.opt.timestep = self.cfg.sim_dt
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -63,42 +113,67 @@ class MujocoGo2:
         self.vadr = np.array([m.jnt_dofadr[j] for j in joints])
         forbidden = [self.base] + [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{leg}_hip") for leg in robot.LEGS]
         self.forbidden_geom = np.isin(m.geom_bodyid, forbidden)
-        o, L = self.cfg.obs, obs_layout
-        self.scale = np.ones(NUM_OBS, np.float32)
-        self.scale[L.LIN_VEL], self.scale[L.ANG_VEL] = o.lin_vel_scale, o.ang_vel_scale
-        self.scale[L.COMMANDS], self.scale[L.JOINT_VEL] = o.command_scale, o.joint_vel_scale
-        # (the height scan is scaled as it is computed)
+        self.scale = column_scales(self.cfg.obs)[0]  # the height scan's is 1: it is scaled as it is computed
         self.actions = np.zeros(12, np.float32)
+        self.ray_groups = (np.arange(6) == TERRAIN_GROUP).astype(np.uint8)
+        mujoco.mj_forward(m, self.data)  # place the static terrain geoms for the rays
+        self.spawn_z = robot.SPAWN_HEIGHT + self.ground_height(np.zeros((1, 2)))[0]
+
+    def ground_height(self, xy: np.ndarray) -> np.ndarray:
+        """Terrain height [m] under each (x, y) row: a vertical ray onto the terrain geoms (0 where none)."""
+        geom = np.zeros(1, np.int32)
+        dist = [mujoco.mj_ray(self.model, self.data, np.array([x, y, RAY_TOP]), np.array([0.0, 0.0, -1.0]),
+                              self.ray_groups, 1, -1, geom) for x, y in xy]
+        return np.where(np.array(dist) >= 0.0, RAY_TOP - np.array(dist), 0.0)
 
     def reset(self, yaw: float) -> None:
         d = self.data
         mujoco.mj_resetData(self.model, d)
-        d.qpos[:3] = (0.0, 0.0, robot.SPAWN_HEIGHT)
+        d.qpos[:3] = (0.0, 0.0, self.spawn_z)
         d.qpos[3:7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
-        d.qpos[self.qadr] = robot.DEFAULT_JOINT_POS
+        d.qpos[self.qadr] = self.cfg.robot.default_joint_pos
         self.actions[:] = 0.0
         mujoco.mj_forward(self.model, d)
 
-    def observation(self, command: np.ndarray, blind: bool) -> np.ndarray:
+    def height_scan(self) -> np.ndarray:
+        """The env's scan (kernels/terrain.py height_scan): SCAN_POINTS rotated by the base yaw only."""
         d, o = self.data, self.cfg.obs
+        fwd = d.xmat[self.base].reshape(3, 3)[:, 0]
+        yaw = math.atan2(fwd[1], fwd[0])
+        c, s = math.cos(yaw), math.sin(yaw)
+        p = SCAN_POINTS.reshape(-1, 2)
+        xy = d.xpos[self.base, :2] + np.stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1]], axis=1)
+        return o.height_scale * np.clip(d.xpos[self.base, 2] - o.height_offset - self.ground_height(xy),
+                                        -o.height_clip, o.height_clip)
+
+    def observation(self, command: np.ndarray, blind: bool) -> np.ndarray:
+        """The env's observation, or the blind actor's view (no leading linear velocity, no trailing scan)."""
+        return self.actor_observation(command, replace(self.cfg.obs, blind=blind))
+
+    def actor_observation(self, command: np.ndarray, obs: ObsCfg) -> np.ndarray:
+        """The env's actor view under `obs` (its hidden terms left out; the scan is cast only when seen)."""
+        d = self.data
         rot = d.xmat[self.base].reshape(3, 3)
         vel = np.zeros(6)
         mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_BODY, self.base, vel, 0)  # at the COM, world axes
-        scan = o.height_scale * np.clip(d.xpos[self.base, 2] - o.height_offset, -o.height_clip, o.height_clip)
+        cols = actor_columns(obs)
+        scan = self.height_scan() if cols[obs_layout.HEIGHT_SCAN].max() >= 0 else np.zeros(NUM_OBS - NUM_PROPRIO)
         x = np.concatenate([rot.T @ vel[3:], rot.T @ vel[:3], rot.T @ np.array([0.0, 0.0, -1.0]), command,
-                            d.qpos[self.qadr] - robot.DEFAULT_JOINT_POS, d.qvel[self.vadr], self.actions,
-                            np.full(SCAN_POINTS.shape[0] * SCAN_POINTS.shape[1], scan)]) * self.scale
-        # The blind actor's view drops the leading linear velocity and the trailing height scan.
-        return (x[obs_layout.ANG_VEL.start : NUM_PROPRIO] if blind else x).astype(np.float32)
+                            d.qpos[self.qadr] - self.cfg.robot.default_joint_pos, d.qvel[self.vadr], self.actions,
+                            scan]) * self.scale
+        return x[cols >= 0].astype(np.float32)
 
     def step(self, actions: np.ndarray) -> None:
+        """One policy step of decimation substeps; then the derived state (poses, velocities, contacts)
+        is recomputed, as the env does, so that it describes the state after the step, not before it."""
         self.actions[:] = actions
-        target = robot.DEFAULT_JOINT_POS + robot.ACTION_SCALE * np.clip(actions, -100.0, 100.0)
-        d = self.data
+        r, d = self.cfg.robot, self.data
+        target = np.asarray(r.default_joint_pos) + r.action_scale * np.clip(actions, -100.0, 100.0)
         for _ in range(self.cfg.decimation):
-            tau = robot.KP * (target - d.qpos[self.qadr]) - robot.KD * d.qvel[self.vadr]
+            tau = r.kp * (target - d.qpos[self.qadr]) - r.kd * d.qvel[self.vadr]
             d.qfrc_applied[self.vadr] = np.clip(tau, -robot.TORQUE_LIMITS, robot.TORQUE_LIMITS)
             mujoco.mj_step(self.model, d)
+        mujoco.mj_forward(self.model, d)
 
     def terminated(self) -> bool:
         """The env's terminations: tilt past theta_limit, or base/hip contact force above the threshold."""
@@ -134,31 +209,48 @@ def malicious_commands(rng: np.random.Generator, steps: int, step_dt: float) -> 
     return out
 
 
-def sim_to_sim(exported: str | Path, trials: int = 15, duration_s: float = 20.0, seed: int = 0) -> dict:
-    """Falls of an exported TorchScript policy (warpadv.export) in plain MuJoCo on flat ground, under
-    seeded malicious command scripts; one trial per seed, each from a random heading."""
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run a batch-1 policy on one thread: on 2 cores torch's default pool made one policy take 2.5 min
+    against 37 s for four policies at one thread. The caller's thread count is restored afterwards."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def sim_to_sim(exported: str | Path, trials: int = 15, duration_s: float = 20.0, seed: int = 0,
+               terrain: SimTerrain = "unseen", victim_spec: str | VictimSpec = "warpadv") -> dict:
+    """Falls of an exported policy (warpadv.export's TorchScript, or any victim file of `victim_spec`, run
+    with the spec's robot and layout) in plain MuJoCo on `terrain` (the unseen heightfield, or flat
+    ground), under seeded malicious command scripts; one trial per seed, each from a random heading. A
+    policy that reads a height scan gets it ray-cast onto that terrain."""
     path = Path(exported)
+    if terrain not in SIM_TERRAINS:
+        raise UserError(f"unknown sim-to-sim terrain '{terrain}': choose one of {', '.join(SIM_TERRAINS)}")
     if not path.is_file():
         raise UserError(f"exported policy {path} does not exist: make it with `python scripts/evaluate.py export`")
-    policy = torch.jit.load(str(path), map_location="cpu")
-    in_dim = policy.state_dict()["mlp.0.weight"].shape[1]
-    if in_dim not in (NUM_OBS, BLIND_OBS):
-        raise UserError(f"exported policy {path} takes {in_dim} observations, not {NUM_OBS} (or {BLIND_OBS} blind)")
-    sim = MujocoGo2()
-    steps = int(round(duration_s / (sim.cfg.sim_dt * sim.cfg.decimation)))
+    victim = check_victim(path, victim_spec)
+    sim = MujocoGo2(victim_env_cfg(victim, EnvCfg()), terrain=terrain, seed=seed)
+    policy = VictimPolicy(victim, sim.cfg.obs, actor_columns(sim.cfg.obs), "cpu")
+    step_dt = sim.cfg.sim_dt * sim.cfg.decimation
+    steps = int(round(duration_s / step_dt))
     fall_s: list[float | None] = []
-    for trial in range(trials):
-        rng = np.random.default_rng([seed, trial])
-        sim.reset(yaw=rng.uniform(-math.pi, math.pi))
-        script = malicious_commands(rng, steps, sim.cfg.sim_dt * sim.cfg.decimation)
-        fell = None
-        for i in range(steps):
-            obs = torch.from_numpy(sim.observation(script[i], blind=in_dim == BLIND_OBS))[None]
-            with torch.inference_mode():
-                sim.step(policy(obs)[0].numpy())
-            if sim.terminated():
-                fell = (i + 1) * sim.cfg.sim_dt * sim.cfg.decimation
-                break
-        fall_s.append(fell)
-    return {"trials": trials, "falls": sum(f is not None for f in fall_s), "fall_time_s": fall_s,
-            "duration_s": duration_s, "exported": str(path)}
+    with one_torch_thread(), torch.inference_mode():
+        for trial in range(trials):
+            rng = np.random.default_rng([seed, trial])
+            sim.reset(yaw=rng.uniform(-math.pi, math.pi))
+            script = malicious_commands(rng, steps, step_dt)
+            fell = None
+            for i in range(steps):
+                obs = torch.from_numpy(sim.actor_observation(script[i], sim.cfg.obs))[None]
+                sim.step(policy(TensorDict({"policy": obs}, batch_size=[1]))[0].numpy())
+                if sim.terminated():
+                    fell = (i + 1) * step_dt
+                    break
+            fall_s.append(fell)
+    return {"terrain": terrain, "blind": victim.blind, "victim_spec": victim.spec.name, "trials": trials,
+            "falls": sum(f is not None for f in fall_s), "fall_time_s": fall_s, "duration_s": duration_s,
+            "exported": str(path)}

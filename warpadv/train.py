@@ -11,8 +11,11 @@ import time
 from pathlib import Path
 
 import torch
+from .checkpoint import infos, load_checkpoint, require_checkpoint, restore_env_state, validate
 from .errors import UserError
 from .runner import Runner
+
+__all__ = ["load_checkpoint", "load_runner_state", "require_checkpoint", "resolve_device", "train"]
 
 
 def resolve_device(requested: str | None) -> str:
@@ -23,27 +26,9 @@ def resolve_device(requested: str | None) -> str:
     return "cuda:0" if requested == "cuda" else requested
 
 
-def require_checkpoint(path: str | Path, what: str) -> Path:
-    """The path, or a one-line error when no file is there (checked before the slow simulator build)."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{what} checkpoint {path} does not exist: pass the path of a model_*.pt file")
-    return path
-
-
-def load_checkpoint(path: str | Path, what: str) -> dict:
-    """torch.load with one-line errors for a missing or unreadable file."""
-    path = require_checkpoint(path, what)
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure means the same thing to the user
-        raise UserError(f"{what} checkpoint {path} is not a readable torch checkpoint ({type(e).__name__})") from e
-    if not isinstance(data, dict) or "actor_state_dict" not in data:
-        raise UserError(f"{what} checkpoint {path} is not an rsl-rl checkpoint (no actor_state_dict)")
-    return data
-
-
-def load_runner_state(runner: Runner, path: str, what: str = "--resume") -> None:
+def load_runner_state(runner: Runner, path: str, what: str = "--resume") -> dict:
+    """Restore networks, optimizers and RND from `path`; the runner then goes on with the iteration after
+    the checkpoint's. Returns the checkpoint's warpadv infos."""
     data = load_checkpoint(path, what)
     try:
         runner.alg.load(data, None, strict=True)
@@ -51,7 +36,8 @@ def load_runner_state(runner: Runner, path: str, what: str = "--resume") -> None
         first = str(e).strip().splitlines()[0][:200]
         raise UserError(f"{what} checkpoint {path} does not match this task's networks ({first}): "
                         "resume with the task and --ppo settings it was trained with") from e
-    runner.current_learning_iteration = int(data.get("iter", 0))
+    runner.current_learning_iteration = int(data.get("iter", 0)) + 1  # "iter" is the last one it finished
+    return infos(data)
 
 
 def _jsonable(obj):
@@ -62,19 +48,29 @@ def _jsonable(obj):
     return obj
 
 
-def _learn(runner: Runner, task, start: float) -> int:
-    """runner.learn, in checkpointed chunks when a time limit is set; returns the iterations run."""
-    if task.time_limit_min is None:
-        runner.learn(task.iterations, init_at_random_ep_len=task.resume is None)
-        return task.iterations
-    done = 0
-    while done < task.iterations and time.time() - start < 60 * task.time_limit_min:
-        chunk = min(task.ppo.save_interval, task.iterations - done)
+def _learn(runner: Runner, task, start: float) -> tuple[int, str | None]:
+    """runner.learn in chunks of save_interval iterations, each ending on one of rsl-rl's periodic
+    checkpoints (the first chunk also runs iteration 0); between chunks the time limit and
+    task.stop_reason may end training. Returns the iterations run and why training stopped early.
+
+    A chunk learns what the same iterations of one long learn() would: each call re-reads the env's
+    current observations and restarts nothing else (random episode lengths only on a fresh start,
+    one logging writer per run, see DeferredLogger)."""
+    every, done = task.ppo.save_interval, 0
+    while done < task.iterations:
         if done:
-            runner.current_learning_iteration += 1  # learn() starts at the last finished index
+            runner.current_learning_iteration += 1  # learn() leaves it at the last iteration it ran
+        chunk = min(every - runner.current_learning_iteration % every + 1, task.iterations - done)
         runner.learn(chunk, init_at_random_ep_len=done == 0 and task.resume is None)
         done += chunk
-    return done
+        if done == task.iterations:
+            break
+        reason = task.stop_reason(runner)
+        if reason is None and task.time_limit_min is not None and time.time() - start >= 60 * task.time_limit_min:
+            reason = f"--time-limit-min {task.time_limit_min} reached"
+        if reason is not None:
+            return done, reason
+    return done, None
 
 
 def train(task) -> dict:
@@ -93,23 +89,30 @@ def train(task) -> dict:
         raise UserError(f"--num-envs must be positive, got {num_envs}")
     if task.iterations < 0:
         raise UserError(f"--iterations must be >= 0, got {task.iterations}")
-    if task.resume:
-        require_checkpoint(task.resume, "--resume")
+    validate(task)
     log_dir = Path(task.log_dir or Path("logs") / task.name / time.strftime("%Y%m%d-%H%M%S"))
     if rank == 0:
         log_dir.mkdir(parents=True, exist_ok=True)
         (log_dir / "task.json").write_text(json.dumps({"task": task.name, **_jsonable(task)}, indent=2))
 
     env = task.make_env(device, num_envs)
-    runner = Runner(env, task.runner_cfg(env), log_dir=str(log_dir), device=device)
+    meta = {"task": task.name, "reward_weights": _jsonable(getattr(task, "reward_weights", None)),
+            "memory": getattr(task, "memory", None)}  # the adversary's --memory (warpadv/memory.py)
+    runner = Runner(env, task.runner_cfg(env), log_dir=str(log_dir), device=device, meta=meta)
     if task.resume:
-        load_runner_state(runner, task.resume)
+        state = load_runner_state(runner, task.resume).get("env_state")
+        print(f"--resume {task.resume}: {restore_env_state(env, state)}")
     task.prepare_runner(runner)
     start_it = runner.current_learning_iteration
     start = time.time()
-    done = _learn(runner, task, start)
+    done, stop_reason = _learn(runner, task, start)
     wall = time.time() - start
+    if stop_reason is not None:
+        print(f"stopped after iteration {runner.current_learning_iteration}: {stop_reason}")
     checkpoint = log_dir / f"model_{runner.current_learning_iteration}.pt"
+    if done == 0 and rank == 0:  # --iterations 0: the summary still names a checkpoint, as before
+        runner.save(str(checkpoint))
+    runner.logger.close()
     rewards, lengths = runner.logger.rewbuffer, runner.logger.lenbuffer
     obs = env.get_observations()
     summary = {
@@ -119,6 +122,7 @@ def train(task) -> dict:
         "device_name": torch.cuda.get_device_name(0) if device.startswith("cuda") else "cpu",
         "num_envs": num_envs,
         "iterations": done,
+        "stop_reason": stop_reason,
         "start_iteration": start_it,
         "obs_dims": {k: int(v.shape[-1]) for k, v in obs.items()},
         "action_dim": env.num_actions,

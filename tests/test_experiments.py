@@ -1,0 +1,118 @@
+"""Every Table V row, Table IV / Fig. 2's force-only adversaries and the Fig. 2 plot, at smoke size,
+through warpadv/experiments.py (what scripts/paper.py runs), sharing one Stage I victim."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from warpadv import experiments
+from warpadv.errors import UserError
+
+ROOT = Path(__file__).resolve().parent.parent
+SMOKE = ("--device", "cpu", "--num-envs", "2", "--iterations", "1", "--ppo.num-steps-per-env", "4",
+         "--ppo.num-learning-epochs", "1", "--ppo.num-mini-batches", "1")
+
+
+def _summary(log_dir: Path) -> dict:
+    return json.loads((log_dir / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("paper")
+    experiments.run("table5", "baseline", root=root, flags=SMOKE)
+    return root
+
+
+@pytest.fixture(scope="module")
+def table5(root: Path) -> dict[str, list[dict]]:
+    return {name: experiments.run("table5", name, root=root, flags=SMOKE)
+            for name in experiments.TABLES["table5"] if name != "baseline"}
+
+
+@pytest.fixture(scope="module")
+def table4(root: Path) -> dict[str, list[dict]]:
+    return {name: experiments.run("table4", name, root=root, flags=(*SMOKE, "--iterations", "2"))
+            for name in experiments.TABLES["table4"]}
+
+
+def test_baseline_is_stage1(root: Path) -> None:
+    summary = _summary(root / "stage1")
+    assert summary["task"] == "locomotion" and Path(summary["checkpoint"]).is_file()
+
+
+# row: (adversary input, RND input or None, finetune termination mode)
+TABLE5 = {"shi": (235, None, "hard"), "no_privileged": (235, 48, "stochastic"), "no_rnd": (259, None, "stochastic"),
+          "no_stochastic": (259, 72, "hard"), "ours": (259, 72, "stochastic")}
+
+
+@pytest.mark.parametrize("name", list(TABLE5))
+def test_table5_row(root: Path, table5: dict, name: str) -> None:
+    adv_dim, rnd_dim, mode = TABLE5[name]
+    row = experiments.TABLES["table5"][name]
+    adversary = _summary(experiments.adversary_dir(root, row.adversary))
+    finetune = table5[name][-1]
+    assert adversary["obs_dims"]["adversary"] == adv_dim and adversary["rnd_state_dim"] == rnd_dim
+    assert finetune["task"] == "finetune" and finetune["termination_mode"] == mode
+    task = json.loads((Path(finetune["checkpoint"]).parent / "task.json").read_text())
+    assert task["adversary"] == adversary["checkpoint"]
+    assert task["victim"] == _summary(root / "stage1")["checkpoint"]  # one Stage I victim for every row
+    attack = json.loads((Path(adversary["checkpoint"]).parent / "task.json").read_text())
+    assert attack["victim"] == task["victim"]
+    if name == "shi":
+        assert task["naive"] and not task["privileged"] and not attack["rnd"]
+
+
+def test_rows_that_share_an_adversary_train_it_once(root: Path, table5: dict) -> None:
+    assert sorted(p.name for p in (root / "adversary").iterdir()) == ["full", "no_privileged", "no_rnd", "shi"]
+    assert sorted(len(table5[n]) for n in ("ours", "no_stochastic")) == [1, 2]  # the second reuses it
+
+
+def test_a_finetune_against_another_layout_fails_in_one_line(root: Path, table5: dict) -> None:
+    shi = _summary(experiments.adversary_dir(root, "shi"))["checkpoint"]
+    with pytest.raises(UserError, match="235 observations.*needs 259"):  # before any env is built
+        experiments.run("table5", "ours", "finetune", root, (*SMOKE, "--adversary", shi))
+
+
+# row: (adversary input, RND input or None)
+TABLE4 = {"full": (259, 72), "no_air_time": (255, 68), "no_thigh_shank_contact": (251, 64),
+          "no_contact_forces": (247, 60), "no_privileged": (235, 48), "no_rnd": (259, None)}
+
+
+@pytest.mark.parametrize("name", list(TABLE4))
+def test_table4_row_is_a_force_only_adversary(table4: dict, name: str) -> None:
+    [summary] = table4[name]
+    assert summary["task"] == "attack" and summary["action_dim"] == 3 and summary["iterations"] == 2
+    assert (summary["obs_dims"]["adversary"], summary["rnd_state_dim"]) == TABLE4[name]
+
+
+def test_fig2_plots_the_logged_metric_of_each_run(root: Path, table4: dict, tmp_path: Path) -> None:
+    dirs, labels = experiments.fig2_dirs(root)
+    assert len(dirs) == len(experiments.FIG2_ROWS) and labels[0] == "Ours w/ total Privileged Info."
+    steps, values = experiments.read_curve(dirs[0], "/termination/episode_metric")
+    assert steps == [0, 1] and len(values) == 2
+    with pytest.raises(UserError, match="no logged scalar /no/such"):
+        experiments.read_curve(dirs[0], "/no/such")
+    out = tmp_path / "fig2.png"
+    result = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "fig2", "--root", str(root),
+                             "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_stage2_stops_on_a_logged_plateau(root: Path, tmp_path: Path) -> None:
+    """With a tolerance nothing exceeds, the first pair of one-chunk windows is a plateau."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    [summary] = experiments.run("table4", "full", "attack", tmp_path, (
+        *SMOKE, "--victim", _summary(root / "stage1")["checkpoint"], "--iterations", "8", "--ppo.save-interval", "2",
+        "--plateau-window", "2", "--plateau-tolerance", "1e9", "--plateau-min-iterations", "0"))
+    assert summary["iterations"] < 8 and "/termination/episode_metric plateaued" in summary["stop_reason"]
+    acc = EventAccumulator(str(experiments.adversary_dir(tmp_path, "force_full")))
+    acc.Reload()
+    assert len(acc.Scalars("/termination/plateau_change")) == 1

@@ -1,0 +1,200 @@
+"""The paper's experiments as data: every row of Table V, Table IV and Fig. 2 is the task flags of
+its stages, run by `scripts/paper.py`.
+
+A campaign lives under one root (default logs/paper): Stage I in ROOT/stage1, each adversary in
+ROOT/adversary/<name>, each finetune in ROOT/finetune/<row>. Later stages find the checkpoints of
+earlier ones through their summary.json, so rows that share an adversary (Ours and Ours w/o
+stochastic termination) train it once, and every row attacks and finetunes the same Stage I victim.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from .errors import UserError
+
+Stage = Literal["all", "attack", "finetune"]
+MEMORY_HISTORY = "history:16"
+"""The memory rows' history: 16 steps (0.32 s at 50 Hz) span a trot's swing, the air time the adversary is denied."""
+
+ADVERSARIES: dict[str, tuple[str, ...]] = {
+    "full": (),
+    "no_privileged": ("--no-privileged",),
+    "no_rnd": ("--no-rnd",),
+    "shi": ("--shi",),
+    "force_full": ("--force-only",),
+    "force_no_air_time": ("--force-only", "--no-air-time"),
+    "force_no_thigh_shank_contact": ("--force-only", "--no-thigh-shank-contact"),
+    "force_no_contact_forces": ("--force-only", "--no-contact-forces"),
+    "force_no_privileged": ("--force-only", "--no-privileged"),
+    "force_no_rnd": ("--force-only", "--no-rnd"),
+    "force_gru_full": ("--force-only", "--memory", "gru"),
+    "force_gru_no_air_time": ("--force-only", "--no-air-time", "--memory", "gru"),
+    "force_history_no_air_time": ("--force-only", "--no-air-time", "--memory", MEMORY_HISTORY),
+}
+"""Stage II adversaries: name -> AttackTask flags. A finetune against one repeats its flags, so it
+gives the adversary the observation layout it was trained on."""
+
+
+@dataclass(frozen=True)
+class Row:
+    label: str
+    """The row's name in the paper."""
+    adversary: str | None
+    """Key of ADVERSARIES; None for the Stage I baseline."""
+    finetune: tuple[str, ...] | None = None
+    """FinetuneTask flags beyond the adversary's; None: the row has no Stage III."""
+
+
+TABLES: dict[str, dict[str, Row]] = {
+    "table5": {
+        "baseline": Row("Baseline", None),
+        "shi": Row("Shi [10]", "shi", ()),  # --shi: 5% of the envs attacked, hard terminations
+        "no_privileged": Row("Ours w/o Privileged Info.", "no_privileged", ()),
+        "no_rnd": Row("Ours w/o RND", "no_rnd", ()),
+        "no_stochastic": Row("Ours w/o Stochastic Termination", "full", ("--env.terminations.no-stochastic",)),
+        "ours": Row("Ours", "full", ()),
+    },
+    # Force-only (+-25 N) adversaries: Table IV's four rows, then Fig. 2's two extra curves.
+    "table4": {
+        "full": Row("Ours w/ total Privileged Info.", "force_full"),
+        "no_air_time": Row("Ours w/o feet airtime", "force_no_air_time"),
+        "no_thigh_shank_contact": Row("Ours w/o thigh and shank contact", "force_no_thigh_shank_contact"),
+        "no_contact_forces": Row("Ours w/o feet contact forces", "force_no_contact_forces"),
+        "no_privileged": Row("Ours w/o Privileged Info. (Fig. 2)", "force_no_privileged"),
+        "no_rnd": Row("Ours w/o RND (Fig. 2)", "force_no_rnd"),
+    },
+    # Issue 16, the paper's hypothesis that memory makes up for a missing air time: force-only, as table4,
+    # against the same Stage I; the MLP rows are table4's own adversaries, trained once.
+    "memory": {
+        "mlp_full": Row("MLP w/ total Privileged Info.", "force_full"),
+        "mlp_no_air_time": Row("MLP w/o feet airtime", "force_no_air_time"),
+        "gru_full": Row("GRU w/ total Privileged Info.", "force_gru_full"),
+        "gru_no_air_time": Row("GRU w/o feet airtime", "force_gru_no_air_time"),
+        "history_no_air_time": Row(f"{MEMORY_HISTORY} w/o feet airtime", "force_history_no_air_time"),
+    },
+}
+FIG2_ROWS = ("full", "no_privileged", "no_rnd")
+"""Fig. 2's curves (force-only adversaries of table4); `paper.py fig2` plots these by default."""
+FIGURE_ROWS = {"table4": FIG2_ROWS, "memory": tuple(TABLES["memory"])}
+"""The rows `paper.py fig2 --table T` plots: Fig. 2's, or the memory rows' curves in Fig. 2's form."""
+
+
+def row(table: str, name: str) -> Row:
+    if table not in TABLES:
+        raise UserError(f"unknown table '{table}': choose one of {', '.join(TABLES)} (or fig2 to plot)")
+    if name not in TABLES[table]:
+        raise UserError(f"unknown {table} row '{name}': choose one of {', '.join(TABLES[table])}")
+    return TABLES[table][name]
+
+
+def adversary_dir(root: Path, adversary: str) -> Path:
+    return root / "adversary" / adversary
+
+
+def _checkpoint(log_dir: Path) -> str | None:
+    summary = log_dir / "summary.json"
+    return json.loads(summary.read_text())["checkpoint"] if summary.is_file() else None
+
+
+def _has(flags: Sequence[str], name: str) -> bool:
+    return any(f == name or f.startswith(name + "=") for f in flags)
+
+
+def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "finetune"], root: Path,
+               flags: Sequence[str]) -> list[str]:
+    """The `scripts/train.py` arguments of one stage of a row (user flags last, so they win)."""
+    r = row(table, name)
+    if stage == "locomotion":
+        return ["--task", "locomotion", "--log-dir", str(root / "stage1"), *flags]
+    victim = [] if _has(flags, "--victim") else ["--victim", c] if (c := _checkpoint(root / "stage1")) else []
+    adversary = ADVERSARIES[r.adversary]
+    if stage == "attack":
+        return ["--task", "attack", "--log-dir", str(adversary_dir(root, r.adversary)), *victim, *adversary, *flags]
+    ckpt = _checkpoint(adversary_dir(root, r.adversary))
+    if ckpt is None and not _has(flags, "--adversary"):
+        raise UserError(f"{table} row '{name}' needs the adversary '{r.adversary}', which has no summary.json under "
+                        f"{adversary_dir(root, r.adversary)}: train it first with "
+                        f"`python scripts/paper.py {table} {name} --stage attack`")
+    return ["--task", "finetune", "--log-dir", str(root / "finetune" / name), *victim,
+            *(["--adversary", ckpt] if ckpt and not _has(flags, "--adversary") else []), *adversary, *r.finetune, *flags]
+
+
+def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/paper",
+        flags: Sequence[str] = ()) -> list[dict]:
+    """Train the stages of one row and return their summaries. `all` trains the row's adversary
+    unless its summary.json already exists, then its finetune; flags go to every stage trained."""
+    import tyro
+
+    from .tasks import TASKS
+    from .train import train
+
+    r, root = row(table, name), Path(root)
+    if r.adversary is None:
+        if stage != "all":
+            raise UserError(f"{table} row '{name}' is Stage I only: drop --stage")
+        stages = ["locomotion"]
+    elif stage == "all":
+        stages = ([] if _checkpoint(adversary_dir(root, r.adversary)) else ["attack"])
+        stages += ["finetune"] if r.finetune is not None else []
+        if not stages:
+            print(f"{table} {name}: adversary '{r.adversary}' already trained in {adversary_dir(root, r.adversary)}")
+    elif stage == "finetune" and r.finetune is None:
+        raise UserError(f"{table} row '{name}' has no finetune stage: use --stage attack")
+    else:
+        stages = [stage]
+    summaries = []
+    for s in stages:
+        args = stage_args(table, name, s, root, flags)
+        print("$ python scripts/train.py " + shlex.join(args))
+        summaries.append(train(tyro.cli(TASKS[args[1]], args=args[2:])))
+    return summaries
+
+
+def read_curve(log_dir: str | Path, metric: str) -> tuple[list[int], list[float]]:
+    """(iterations, values) of one logged scalar from the TensorBoard event files in log_dir."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(log_dir), size_guidance={"scalars": 0})
+    acc.Reload()
+    if metric not in acc.Tags()["scalars"]:
+        raise UserError(f"{log_dir} has no logged scalar {metric}: pass the log dir of a training run "
+                        "(it holds events.out.tfevents.*) and a --metric it logged")
+    events = acc.Scalars(metric)
+    return [e.step for e in events], [e.value for e in events]
+
+
+def plot_fig2(log_dirs: Sequence[str | Path], out: str | Path, metric: str = "/termination/episode_metric",
+              labels: Sequence[str] | None = None) -> Path:
+    """One curve of `metric` against iterations per log dir, in one PNG (the shape of Fig. 2)."""
+    from matplotlib.figure import Figure
+
+    if not log_dirs:
+        raise UserError("fig2 needs at least one log dir: pass them, or train Fig. 2's rows with "
+                        f"`python scripts/paper.py table4 ROW` (rows {', '.join(FIG2_ROWS)})")
+    fig = Figure(figsize=(7, 4.5))
+    ax = fig.add_subplot()
+    for i, d in enumerate(log_dirs):
+        ax.plot(*read_curve(d, metric), marker=".", label=labels[i] if labels else Path(d).name)
+    ax.set(xlabel="iteration", ylabel=metric)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    return out
+
+
+def fig2_dirs(root: str | Path, table: str = "table4") -> tuple[list[Path], list[str]]:
+    """Log dirs and labels of the rows of FIGURE_ROWS[table] (Fig. 2's by default) that exist under root."""
+    if table not in FIGURE_ROWS:
+        raise UserError(f"fig2 has no --table {table}: choose one of {', '.join(FIGURE_ROWS)}")
+    rows = [TABLES[table][n] for n in FIGURE_ROWS[table]]
+    found = [(adversary_dir(Path(root), r.adversary), r.label) for r in rows]
+    found = [(d, label) for d, label in found if d.is_dir()]
+    return [d for d, _ in found], [label for _, label in found]
