@@ -17,7 +17,7 @@ import tyro
 
 from warpadv import evaluate
 from warpadv.sim2sim import SimTerrain, sim_to_sim
-from warpadv.adversarial import PRIVILEGED_BLOCKS, AttackCfg
+from warpadv.config import PRIVILEGED_BLOCKS, AttackCfg
 from warpadv.errors import run_cli
 from warpadv.export import export_policy
 from warpadv.policy import resolve_policy_path

@@ -34,12 +34,11 @@ import tyro  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from PIL import Image  # noqa: E402
-from tensordict import TensorDict  # noqa: E402
 
 from warpadv import evaluate, robot, sim2sim  # noqa: E402
-from warpadv.adversarial import PRIVILEGED_BLOCKS, Attack, AttackCfg, FinetuneEnv, adversary_observation  # noqa: E402
+from warpadv.adversarial import PRIVILEGED_BLOCKS, Attack, AttackCfg, under_frozen_adversary  # noqa: E402
 from warpadv.errors import run_cli  # noqa: E402
-from warpadv.policy import load_frozen_policy, resolve_policy_path  # noqa: E402
+from warpadv.policy import resolve_policy_path  # noqa: E402
 from warpadv.train import resolve_device  # noqa: E402
 
 FORCE_SCALE = 0.03  # arrow length per newton [m/N]
@@ -69,10 +68,7 @@ def record(victim: str, adversary: str | None, steps: int, device: str, terrain:
     vec = env
     if adversary is not None:
         attack = Attack(AttackCfg(), env, seed=seed)
-        obs = TensorDict({"adversary": adversary_observation(env, tuple(PRIVILEGED_BLOCKS))}, batch_size=[robots])
-        adv = load_frozen_policy(resolve_policy_path(adversary, "adversary"), obs, "adversary", attack.num_actions,
-                                 "adversary")
-        vec = FinetuneEnv(env, attack, adv, tuple(PRIVILEGED_BLOCKS))
+        vec = under_frozen_adversary(env, attack, resolve_policy_path(adversary, "adversary"), tuple(PRIVILEGED_BLOCKS))
     rows, dones = [], []
     for done in evaluate.rollout(vec, policy, steps):
         command = torch.cat([env.commands[:, :2], env.commands.new_zeros(robots, 1)], dim=1)

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from statistics import mean
 from typing import ClassVar
 
-from warpadv.adversarial import PRIVILEGED_BLOCKS, AttackCfg
+from warpadv.config import PRIVILEGED_BLOCKS, AttackCfg
 
 from .locomotion import LocomotionTask
 

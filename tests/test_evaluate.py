@@ -22,7 +22,7 @@ from tensordict import TensorDict
 
 from warpadv import evaluate as ev
 from warpadv import robot, sim2sim
-from warpadv.adversarial import attackable_columns
+from warpadv.victim_spec import attackable_columns
 from warpadv.errors import UserError
 from warpadv.export import export_policy
 from warpadv.kernels.contact import NUM_PRIVILEGED

@@ -18,7 +18,9 @@ from tensordict import TensorDict
 
 from warpadv import evaluate as ev
 from warpadv import robot
-from warpadv.adversarial import Attack, AttackCfg, AttackEnv, attackable_columns
+from warpadv.adversarial import Attack, AttackEnv
+from warpadv.config import AttackCfg
+from warpadv.victim_spec import attackable_columns
 from warpadv.env import Go2Env
 from warpadv.errors import UserError
 from warpadv.kernels.contact import NUM_PRIVILEGED

@@ -4,8 +4,6 @@ the victim learns under a frozen adversary)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 import warp as wp
@@ -13,46 +11,13 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from .checkpoint import infos, load_checkpoint
+from .config import PRIVILEGED_BLOCKS, AttackCfg
 from .env import Go2Env
-from .kernels import attacks, observations
-from .kernels.observations import NUM_OBS, NUM_PROPRIO
+from .kernels import attacks
+from .kernels.observations import NUM_PROPRIO
 from .memory import ObservationHistory, history_length, recorded_memory, reset_hidden
 from .policy import act, load_frozen_policy
-
-# Privileged feature blocks (columns of Go2Env.privileged) that the adversary can be denied.
-PRIVILEGED_BLOCKS = {"air_time": slice(0, 4), "thigh_shank_contact": slice(4, 12), "contact_forces": slice(12, 24)}
-
-
-@dataclass
-class AttackCfg:
-    """The adversary's action spaces, bounds and rate cap (the paper's values where it gives them)."""
-
-    force: bool = True
-    """Perturbation space: a base-frame force on the base, applied every physics substep."""
-    command: bool = True
-    """Command space: malicious (vx, vy, yaw rate) replacing the sampled commands."""
-    observation: bool = True
-    """Observation space: additive noise on the victim's 220 attackable observations."""
-    force_bound: float = 25.0
-    command_bound: float = 0.5
-    command_interval_s: float = 1.0
-    noise_norm: float = 0.1
-    """Bound on the L2 norm of the whole noise vector."""
-    rate: float = 0.05
-    """Per policy step, each force and command value moves by at most rate x its bound, and the noise
-    vector by at most rate x noise_norm in L2."""
-    attacked_fraction: float = 1.0
-    """Share of envs under attack (0.05 reproduces Shi et al.'s naive scheme); the rest run clean."""
-
-
-def attackable_columns(policy_col: np.ndarray) -> np.ndarray:
-    """Full-layout columns the observation attack may touch: all but the commands and last actions,
-    restricted to those the victim actually sees."""
-    cols = np.arange(NUM_OBS)
-    exempt = np.zeros(NUM_OBS, bool)
-    exempt[observations.COMMANDS] = exempt[observations.ACTIONS] = True
-    return cols[~exempt & (policy_col >= 0)]
-
+from .victim_spec import attackable_columns
 
 class Attack:
     """Holds the attack state of every env and turns adversary actions into effects on the env."""
@@ -181,6 +146,12 @@ class _Wrapper(VecEnv):
         if self.history is not None:
             self.history.push(rnd_state(self.env, self.privileged), None if dones is None else dones > 0)
 
+    def reset(self) -> TensorDict:
+        """Respawn every env; the adversary's memory starts over with them."""
+        self.env.reset()
+        self.remember()
+        return self.get_observations()
+
 
 class AttackEnv(_Wrapper):
     """Stage II: the learner is the adversary; the victim policy is frozen inside the env.
@@ -243,6 +214,12 @@ class FinetuneEnv(_Wrapper):
                                batch_size=[self.num_envs])
 
     def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def reset(self) -> TensorDict:
+        self.env.reset()
+        self.remember()
+        self._attack_next()  # the cached attacked observation was from before the respawn
         return self._obs
 
     def step(self, actions: torch.Tensor):

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
-from types import SimpleNamespace
 
 import torch
 
@@ -71,11 +70,7 @@ def restore_env_state(env, state: dict | None) -> str:
     # the ramp of the run that wrote it, whatever --iterations this chunk got
     base.cfg = replace(base.cfg, terminations=replace(base.cfg.terminations, p_max_steps=state["p_max_steps"]))
     base.c_max.copy_(state["c_max"])
-    base.reset()
-    if hasattr(env, "remember"):  # the adversary's history and hidden state start over with the respawn
-        env.remember()
-    if hasattr(env, "_attack_next"):  # a FinetuneEnv caches its attacked observation, from before the respawn
-        env._attack_next()
+    env.reset()  # a wrapper's adversary memory and attacked observation start over too
     if base.cfg.terminations.stochastic:
         line += (f"; p_max at step {base.common_step_counter} of {state['p_max_steps']}, "
                  f"c_max {[round(c, 4) for c in base.c_max.tolist()]}")
@@ -118,14 +113,14 @@ def mlp_dims(state: dict) -> list[int]:
 
 
 def _policy_columns(task):
-    from .env import Go2Env
+    from .victim_spec import actor_columns
 
-    return Go2Env._policy_columns(SimpleNamespace(cfg=task.env))  # the env's column map, without an env
+    return actor_columns(task.env.obs)  # the env's column map, without an env
 
 
 def observation_widths(task) -> dict[str, int]:
     """Width of each observation group that `task`'s env will produce, from its config alone."""
-    from .adversarial import PRIVILEGED_BLOCKS
+    from .config import PRIVILEGED_BLOCKS
     from .kernels.contact import NUM_PRIVILEGED
     from .kernels.observations import NUM_OBS, NUM_PROPRIO
     from .memory import history_length
@@ -139,7 +134,7 @@ def observation_widths(task) -> dict[str, int]:
 
 def attack_actions(task) -> int:
     """The adversary's action count as Attack lays it out: force 3, command 3, one per attackable column."""
-    from .adversarial import attackable_columns
+    from .victim_spec import attackable_columns
 
     cfg = task.attack_cfg()
     return 3 * cfg.force + 3 * cfg.command + len(attackable_columns(_policy_columns(task))) * cfg.observation

@@ -189,6 +189,32 @@ class RobotCfg:
     """Per joint, in robot.JOINT_NAMES order [rad]."""
 
 
+# Privileged feature blocks (columns of Go2Env.privileged) that the adversary can be denied.
+PRIVILEGED_BLOCKS = {"air_time": slice(0, 4), "thigh_shank_contact": slice(4, 12), "contact_forces": slice(12, 24)}
+
+
+@dataclass
+class AttackCfg:
+    """The adversary's action spaces, bounds and rate cap (the paper's values where it gives them)."""
+
+    force: bool = True
+    """Perturbation space: a base-frame force on the base, applied every physics substep."""
+    command: bool = True
+    """Command space: malicious (vx, vy, yaw rate) replacing the sampled commands."""
+    observation: bool = True
+    """Observation space: additive noise on the victim's 220 attackable observations."""
+    force_bound: float = 25.0
+    command_bound: float = 0.5
+    command_interval_s: float = 1.0
+    noise_norm: float = 0.1
+    """Bound on the L2 norm of the whole noise vector."""
+    rate: float = 0.05
+    """Per policy step, each force and command value moves by at most rate x its bound, and the noise
+    vector by at most rate x noise_norm in L2."""
+    attacked_fraction: float = 1.0
+    """Share of envs under attack (0.05 reproduces Shi et al.'s naive scheme); the rest run clean."""
+
+
 @dataclass
 class EnvCfg:
     sim_dt: float = 0.005

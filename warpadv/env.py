@@ -20,6 +20,7 @@ from tensordict import TensorDict
 from . import robot
 from .config import EnvCfg
 from .errors import UserError
+from .randomization import randomize_startup, uniform
 from .solver_load import SolverLoad
 from .kernels import base_state, contact, observations, perturbation, rewards, stochastic_termination, terminations
 from .kernels import terrain as terrain_kernels
@@ -30,17 +31,6 @@ from .victim_spec import actor_columns, column_scales
 SENSED_BODIES = ("base", *(f"{leg}_{part}" for part in ("hip", "thigh", "calf", "foot") for leg in robot.LEGS))
 DIVERGED_SPEED = 500.0  # m/s or rad/s: no coordinate of a Go2 moves this fast unless the solve blew up
 SCAN_POINTS = np.stack(np.meshgrid(np.linspace(-0.8, 0.8, 17), np.linspace(-0.5, 0.5, 11), indexing="ij"), -1)
-
-
-def _uniform(shape, bounds, device) -> torch.Tensor:
-    lo, hi = bounds
-    return lo + (hi - lo) * torch.rand(shape, device=device)
-
-
-def _restitution_to_dampratio(e: torch.Tensor) -> torch.Tensor:
-    """Damping ratio of a spring-damper contact whose bounce has coefficient of restitution e."""
-    log_e = torch.log(e.clamp(min=1e-6))
-    return (-log_e / torch.sqrt(math.pi**2 + log_e**2)).clamp(max=1.0)
 
 
 class Go2Env(VecEnv):
@@ -69,7 +59,7 @@ class Go2Env(VecEnv):
         with wp.ScopedDevice(self.wp_device):
             self._build_sim()
             self._build_buffers()
-            self._randomize_startup()
+            randomize_startup(self)
             self._update_curriculum(torch.zeros(num_envs, dtype=torch.bool, device=device))
             for _ in range(2):  # run everything once eagerly: first calls allocate, which capture forbids
                 self.reset_mask[:num_envs] = True
@@ -215,33 +205,6 @@ class Go2Env(VecEnv):
 
     def _policy_columns(self) -> np.ndarray:
         return actor_columns(self.cfg.obs)  # --env.obs.blind hides some terms, a victim spec those it does not read
-
-    def _randomize_startup(self) -> None:
-        """Per-env friction, restitution, payload and PD gains, written once into the model."""
-        dr, n, dev = self.cfg.randomization, self.num_envs, self.device
-        shapes = torch.as_tensor(self.robot_shape, device=dev)
-        env_of_shape = torch.as_tensor(self.model.shape_world.numpy()[self.robot_shape], device=dev).long()
-        mu = wp.to_torch(self.model.shape_material_mu)
-        mu[shapes] *= _uniform(n, dr.friction, dev)[env_of_shape]
-        mj = self.model.mujoco
-        solref, mode = wp.to_torch(mj.solref), wp.to_torch(mj.solref_mode)
-        solref[shapes, 0] = 0.02  # MuJoCo's default time constant
-        solref[shapes, 1] = _restitution_to_dampratio(_uniform(n, dr.restitution, dev))[env_of_shape]
-        mode[shapes] = 1  # SOLREF_MODE_RAW: use our solref as written
-        # The robot's solref should dominate MuJoCo's solmix-weighted average with the terrain.
-        solmix = wp.to_torch(mj.geom_solmix)
-        solmix[:] = 1.0e-3
-        solmix[shapes] = 1.0
-        base = torch.arange(n, device=dev) * self.bodies_per_env
-        mass, inv_mass = wp.to_torch(self.model.body_mass), wp.to_torch(self.model.body_inv_mass)
-        mass[base] += _uniform(n, dr.payload, dev)
-        inv_mass[base] = 1.0 / mass[base]
-        self.kp[:, 6:] *= _uniform((n, 1), dr.kp, dev)
-        self.kd[:, 6:] *= _uniform((n, 1), dr.kd, dev)
-        flags = newton.ModelFlags
-        self.solver.notify_model_changed(
-            flags.SHAPE_PROPERTIES | flags.BODY_INERTIAL_PROPERTIES | flags.JOINT_DOF_FORCE_PROPERTIES
-        )
 
     # ---------------------------------------------------------------- graphs
     def _capture(self) -> None:
@@ -474,13 +437,13 @@ class Go2Env(VecEnv):
         n, dev, dr = self.num_envs, self.device, self.cfg.randomization
         m = self.reset_mask[:n]
         mc = m[:, None]
-        yaw = _uniform(n, (-math.pi, math.pi), dev)
+        yaw = uniform(n, (-math.pi, math.pi), dev)
         q = torch.zeros(n, 19, device=dev)
         q[:, 2] = self.tile_spawn_z[self.env_tile.long()] + robot.SPAWN_HEIGHT
         q[:, 5], q[:, 6] = torch.sin(yaw / 2), torch.cos(yaw / 2)
-        q[:, 7:] = self.default_q + _uniform((n, 12), (-dr.joint_pos_offset, dr.joint_pos_offset), dev)
+        q[:, 7:] = self.default_q + uniform((n, 12), (-dr.joint_pos_offset, dr.joint_pos_offset), dev)
         qd = torch.zeros(n, 18, device=dev)
-        qd[:, 6:] = _uniform((n, 12), (-dr.joint_vel_offset, dr.joint_vel_offset), dev)
+        qd[:, 6:] = uniform((n, 12), (-dr.joint_vel_offset, dr.joint_vel_offset), dev)
         self.joint_q.copy_(torch.where(mc, q, self.joint_q))
         self.joint_qd.copy_(torch.where(mc, qd, self.joint_qd))
         self.joint_target[:, 7:] = torch.where(mc, self.default_q.expand(n, 12), self.joint_target[:, 7:])
@@ -488,8 +451,8 @@ class Go2Env(VecEnv):
         for buf in (self.actions, self.last_actions, self.air_time, self.last_joint_qd):
             buf.copy_(torch.where(mc, torch.zeros_like(buf), buf))
         self.last_contact.copy_(torch.where(mc, torch.zeros_like(self.last_contact), self.last_contact))
-        self.force_b.copy_(torch.where(mc, _uniform((n, 3), (-dr.force, dr.force), dev), self.force_b))
-        self.torque_b.copy_(torch.where(mc, _uniform((n, 3), (-dr.torque, dr.torque), dev), self.torque_b))
+        self.force_b.copy_(torch.where(mc, uniform((n, 3), (-dr.force, dr.force), dev), self.force_b))
+        self.torque_b.copy_(torch.where(mc, uniform((n, 3), (-dr.torque, dr.torque), dev), self.torque_b))
         self.episode_length_buf.masked_fill_(m, 0)
         self.command_timer.masked_fill_(m, 0.0)
 
@@ -497,7 +460,7 @@ class Go2Env(VecEnv):
         c, n, dev = self.cfg.commands, self.num_envs, self.device
         self.command_timer -= elapsed
         due = ((self.command_timer <= 0.0) & ~(self.commands_held & ~self.reset_mask[:n]))[:, None]
-        new = torch.stack([_uniform(n, c.lin_vel_x, dev), _uniform(n, c.lin_vel_y, dev),
-                           _uniform(n, c.yaw_rate, dev)], dim=1)
+        new = torch.stack([uniform(n, c.lin_vel_x, dev), uniform(n, c.lin_vel_y, dev),
+                           uniform(n, c.yaw_rate, dev)], dim=1)
         self.commands.copy_(torch.where(due, new, self.commands))
-        self.command_timer.copy_(torch.where(due[:, 0], _uniform(n, c.resample_s, dev), self.command_timer))
+        self.command_timer.copy_(torch.where(due[:, 0], uniform(n, c.resample_s, dev), self.command_timer))

@@ -68,9 +68,19 @@ def _learn(runner: Runner, task, start: float) -> tuple[int, str | None]:
         reason = task.stop_reason(runner)
         if reason is None and task.time_limit_min is not None and time.time() - start >= 60 * task.time_limit_min:
             reason = f"--time-limit-min {task.time_limit_min} reached"
-        if reason is not None:
-            return done, reason
+        if _rank0_decides(reason, runner) is not None:
+            return done, reason or "rank 0 stopped training"
     return done, None
+
+
+def _rank0_decides(reason: str | None, runner: Runner) -> str | None:
+    """Under torchrun every rank must stop after the same chunk, or the others hang in the all-reduce:
+    rank 0's decision holds for all (one broadcast a chunk)."""
+    if not runner.is_distributed:
+        return reason
+    stop = torch.tensor([reason is not None], dtype=torch.int32, device=runner.device)
+    torch.distributed.broadcast(stop, src=0)
+    return (reason or "rank 0 stopped training") if stop.item() else None
 
 
 def train(task) -> dict:

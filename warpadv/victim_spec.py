@@ -60,6 +60,15 @@ def actor_columns(o: ObsCfg) -> np.ndarray:
     return np.where(keep, np.cumsum(keep) - 1, -1).astype(np.int32)
 
 
+def attackable_columns(policy_col: np.ndarray) -> np.ndarray:
+    """Full-layout columns the observation attack may touch: all but the commands and last actions,
+    restricted to those the victim actually sees."""
+    cols = np.arange(layout.NUM_OBS)
+    exempt = np.zeros(layout.NUM_OBS, bool)
+    exempt[layout.COMMANDS] = exempt[layout.ACTIONS] = True
+    return cols[~exempt & (policy_col >= 0)]
+
+
 @dataclass(frozen=True)
 class ObsTerm:
     """One term of the policy's observation: value = clip(scale * quantity, -clip, clip)."""
