@@ -116,3 +116,19 @@ def test_stage2_stops_on_a_logged_plateau(root: Path, tmp_path: Path) -> None:
     acc = EventAccumulator(str(experiments.adversary_dir(tmp_path, "force_full")))
     acc.Reload()
     assert len(acc.Scalars("/termination/plateau_change")) == 1
+
+
+def test_a_stage_cut_by_the_time_limit_resumes_for_the_rest(root: Path, tmp_path: Path) -> None:
+    """Two calls with --time-limit-min 0 (one chunk each) together run the stage's 5 iterations once, and
+    the second resumes where the first stopped; a third call finds it finished."""
+    flags = (*SMOKE, "--victim", _summary(root / "stage1")["checkpoint"], "--iterations", "5",
+             "--ppo.save-interval", "3", "--time-limit-min", "0")
+    [first] = experiments.run("table4", "full", "attack", tmp_path, flags)
+    log_dir = experiments.adversary_dir(tmp_path, "force_full")
+    assert first["iterations"] == 4 and first["stop_reason"].startswith("--time-limit-min")  # iterations 0-3
+    assert not experiments._finished(log_dir)
+    [second] = experiments.run("table4", "full", "attack", tmp_path, flags)
+    assert second["start_iteration"] == 4 and second["iterations"] == 1 and Path(second["checkpoint"]).name == "model_4.pt"
+    progress = json.loads((log_dir / "progress.json").read_text())
+    assert (progress["target"], progress["done"], progress["finished"]) == (5, 5, True)
+    assert experiments.run("table4", "full", "attack", tmp_path, flags)[0] == second

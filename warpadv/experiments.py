@@ -125,25 +125,66 @@ def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "fi
             *(["--adversary", ckpt] if ckpt and not _has(flags, "--adversary") else []), *adversary, *r.finetune, *flags]
 
 
-def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/paper",
-        flags: Sequence[str] = ()) -> list[dict]:
-    """Train the stages of one row and return their summaries. `all` trains the row's adversary
-    unless its summary.json already exists, then its finetune; flags go to every stage trained."""
+def _progress(log_dir: Path) -> dict | None:
+    """What the chunks of a stage have done so far: {"args", "target", "done", "finished"} (None: never
+    run by this module)."""
+    path = log_dir / "progress.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _finished(log_dir: Path) -> bool:
+    """A stage is done when its last chunk ran to its end or stopped on its own rule (a plateau), not
+    on --time-limit-min or a kill."""
+    progress = _progress(log_dir)
+    return progress["finished"] if progress else _checkpoint(log_dir) is not None
+
+
+def _train_stage(args: list[str]) -> dict:
+    """Train one stage; a stage cut short earlier (time limit, killed) resumes from its newest checkpoint for
+    the iterations it still has to run, so a row split over GPU calls learns what one long run would."""
+    import dataclasses
+
     import tyro
 
     from .tasks import TASKS
     from .train import train
 
+    task = tyro.cli(TASKS[args[1]], args=args[2:])
+    log_dir = Path(task.log_dir)
+    progress = _progress(log_dir)
+    if progress is None or progress["args"] != args:  # another experiment in this folder starts afresh
+        progress = {"args": args, "target": task.iterations, "done": 0, "finished": False}
+    elif progress["finished"]:
+        print(f"{log_dir}: finished already ({progress['done']} iterations)")
+        return json.loads((log_dir / "summary.json").read_text())
+    newest = max(log_dir.glob("model_*.pt"), key=lambda f: int(f.stem.split("_")[1]), default=None)
+    if progress["done"] and newest is not None and task.resume is None:
+        # A killed chunk's iterations since its last summary are not counted: it reruns at most one chunk's worth.
+        task = dataclasses.replace(task, resume=str(newest), iterations=progress["target"] - progress["done"])
+        print(f"{log_dir}: resuming from {newest.name}, {task.iterations} of {progress['target']} iterations to go")
+    log_dir.mkdir(parents=True, exist_ok=True)
+    (log_dir / "progress.json").write_text(json.dumps(progress))
+    summary = train(task)
+    reason = summary.get("stop_reason")
+    progress["done"] += summary["iterations"]
+    progress["finished"] = progress["done"] >= progress["target"] or not (reason or "").startswith("--time-limit-min")
+    (log_dir / "progress.json").write_text(json.dumps(progress))
+    return summary
+
+
+def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/paper",
+        flags: Sequence[str] = ()) -> list[dict]:
+    """Train the stages of one row and return their summaries. `all` trains the row's adversary
+    unless it has finished already, then its finetune; a stage cut short by --time-limit-min resumes
+    where it stopped on the next call. Flags go to every stage trained."""
     r, root = row(table, name), Path(root)
     if r.adversary is None:
         if stage != "all":
             raise UserError(f"{table} row '{name}' is Stage I only: drop --stage")
-        stages = ["locomotion"]
+        stages = [] if _finished(root / "stage1") else ["locomotion"]
     elif stage == "all":
-        stages = ([] if _checkpoint(adversary_dir(root, r.adversary)) else ["attack"])
+        stages = [] if _finished(adversary_dir(root, r.adversary)) else ["attack"]
         stages += ["finetune"] if r.finetune is not None else []
-        if not stages:
-            print(f"{table} {name}: adversary '{r.adversary}' already trained in {adversary_dir(root, r.adversary)}")
     elif stage == "finetune" and r.finetune is None:
         raise UserError(f"{table} row '{name}' has no finetune stage: use --stage attack")
     else:
@@ -152,7 +193,12 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
     for s in stages:
         args = stage_args(table, name, s, root, flags)
         print("$ python scripts/train.py " + shlex.join(args))
-        summaries.append(train(tyro.cli(TASKS[args[1]], args=args[2:])))
+        summaries.append(_train_stage(args))
+        if s == "attack" and "finetune" in stages and not _finished(adversary_dir(root, r.adversary)):
+            print(f"{table} {name}: adversary '{r.adversary}' not finished yet; its finetune waits for the next call")
+            break
+    if not stages:
+        print(f"{table} {name}: already trained under {root}")
     return summaries
 
 
