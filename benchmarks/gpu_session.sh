@@ -5,7 +5,8 @@
 #   bash benchmarks/gpu_session.sh bench pack        # all three tasks' rows, and the PPO update alone
 #   bash benchmarks/gpu_session.sh factors pack      # solver factors, the shipped walker walking
 #   VARIANTS="tuned paper" LOCO_MIN=8 bash benchmarks/gpu_session.sh loco pack   # Stage I A/B (repeat to extend)
-#   ROWS="table5:ours table4:full" PAPER_MIN=8 bash benchmarks/gpu_session.sh paper pack   # issue 14's rows
+#   ROWS="table5:ours table4:full" PAPER_FLAGS="--victim CKPT" bash benchmarks/gpu_session.sh paper pack  # issue 14
+#     (carry ckpt/paper, unpacked here from the last call's paper_state.tar.part*: `cat ... | tar -x -C ckpt`)
 # On a fresh machine, carry earlier checkpoints as ckpt/<name>.pt (git-ignored) to resume them; a checkpoint
 # carries the curriculum, p_max and c_max, so a resumed chunk continues where the last one stopped.
 set -uo pipefail
@@ -51,18 +52,21 @@ for stage in "$@"; do case $stage in
         > "$OUT/loco_$k.log" 2>&1 &
     done; wait
     for k in ${VARIANTS:-tuned paper}; do keep $W/loco_$k loco_$k; tail -3 "$OUT/loco_$k.log"; done ;;
-  paper)  # rows of scripts/paper.py (ROWS="table:row ..."), side by side, under one root per machine
+  paper)  # rows of scripts/paper.py (ROWS="table:row ..."), side by side. The campaign's root is ckpt/paper:
+    # carry it in (git-ignored), and it comes back as paper_state.tar.partNN with each stage's newest checkpoint
+    R=ckpt/paper; mkdir -p $R
     for r in ${ROWS:?set ROWS}; do
-      timeout ${PAPER_TIMEOUT:-590} python3 scripts/paper.py ${r%%:*} ${r##*:} --root $W/paper --device "$DEVICE" \
-        --time-limit-min ${PAPER_MIN:-8} > "$OUT/${r/:/_}.log" 2>&1 &
+      timeout ${PAPER_TIMEOUT:-590} python3 scripts/paper.py ${r%%:*} ${r##*:} --root $R --device "$DEVICE" \
+        --time-limit-min ${PAPER_MIN:-8} ${PAPER_FLAGS:-} > "$OUT/${r/:/_}.log" 2>&1 &
     done; wait
-    tar -C $W -czf "$OUT/paper_logs.tar.gz" paper --exclude='*.pt'
+    for d in $(find $R -name 'model_*.pt' -printf '%h\n' | sort -u); do ls -t $d/model_*.pt | tail -n +2 | xargs -r rm; done
+    tar -C ckpt -cf - paper | split -b 15M -d - "$OUT/paper_state.tar.part"
     for r in ${ROWS}; do tail -3 "$OUT/${r/:/_}.log"; done ;;
   pack)  # at most 8 files come back: logs and summaries in one tar, checkpoints in tars of at most 16 MB
     python3 - "$OUT" <<'PY'
 import pathlib, sys, tarfile
 out = pathlib.Path(sys.argv[1])
-files = sorted(p for p in out.iterdir() if p.is_file() and p.name != "logs.tar.gz")
+files = sorted(p for p in out.iterdir() if p.is_file() and p.name != "logs.tar.gz" and ".tar.part" not in p.name)
 with tarfile.open(out / "logs.tar.gz", "w:gz") as t:
     for p in files:
         if p.suffix != ".pt": t.add(p, p.name); p.unlink()
