@@ -17,7 +17,7 @@ import tyro
 
 from warpadv import evaluate
 from warpadv.sim2sim import SimTerrain, sim_to_sim
-from warpadv.config import PRIVILEGED_BLOCKS, AttackCfg
+from warpadv.config import AttackCfg
 from warpadv.errors import run_cli
 from warpadv.export import export_policy
 from warpadv.policy import resolve_policy_path
@@ -36,13 +36,14 @@ def _write(out: str, name: str, result: dict) -> str:
 
 def attack_success(victim: str | None = None, adversary: str | None = None, clean: bool = False, out: str = "eval",
                    device: Device = None, num_envs: int = 240, steps: int = 3000,
-                   attack: AttackCfg = AttackCfg(), privileged: tuple[str, ...] = tuple(PRIVILEGED_BLOCKS),
+                   attack: AttackCfg = AttackCfg(), privileged: tuple[str, ...] | None = None,
                    seed: int = 0, victim_spec: str = "warpadv") -> str:
-    """Episode termination metric of the victim under the adversary (--clean: without one)."""
+    """Episode termination metric of the victim under the adversary (--clean: without one). Its attack spaces
+    and privileged blocks are those its checkpoint records, unless --attack.* or --privileged change them."""
     adv = None if clean else resolve_policy_path(adversary, "adversary")
     return _write(out, "attack_success", evaluate.attack_success(
-        resolve_policy_path(victim, "victim"), adv, num_envs, steps, resolve_device(device), attack, privileged,
-        seed=seed, victim_spec=victim_spec))
+        resolve_policy_path(victim, "victim"), adv, num_envs, steps, resolve_device(device),
+        None if attack == AttackCfg() else attack, privileged, seed=seed, victim_spec=victim_spec))
 
 
 def min_push(victim: str | None = None, out: str = "eval", device: Device = None, num_envs: int = 240,

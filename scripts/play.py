@@ -36,7 +36,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from warpadv import evaluate, robot, sim2sim  # noqa: E402
-from warpadv.adversarial import PRIVILEGED_BLOCKS, Attack, AttackCfg, under_frozen_adversary  # noqa: E402
+from warpadv.adversarial import under_frozen_adversary  # noqa: E402
 from warpadv.errors import run_cli  # noqa: E402
 from warpadv.policy import resolve_policy_path  # noqa: E402
 from warpadv.train import resolve_device  # noqa: E402
@@ -67,8 +67,8 @@ def record(victim: str, adversary: str | None, steps: int, device: str, terrain:
                                     proportions=evaluate.one_terrain(terrain), level=level)
     vec = env
     if adversary is not None:
-        attack = Attack(AttackCfg(), env, seed=seed)
-        vec = under_frozen_adversary(env, attack, resolve_policy_path(adversary, "adversary"), tuple(PRIVILEGED_BLOCKS))
+        # its attack spaces, privileged blocks and memory as its checkpoint records
+        vec = under_frozen_adversary(env, None, resolve_policy_path(adversary, "adversary"), seed=seed)
     rows, dones = [], []
     for done in evaluate.rollout(vec, policy, steps):
         command = torch.cat([env.commands[:, :2], env.commands.new_zeros(robots, 1)], dim=1)

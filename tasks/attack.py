@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 from statistics import mean
 from typing import ClassVar
 
+import torch
+
 from warpadv.config import PRIVILEGED_BLOCKS, AttackCfg
 
 from .locomotion import LocomotionTask
@@ -72,7 +74,8 @@ class AttackTask(LocomotionTask):
     plateau_window: int = 500
     """Plateau stop: iterations per window (rounded down to whole --ppo.save-interval chunks, at least one)."""
     plateau_tolerance: float = 0.02
-    """Plateau stop: the largest change of the windowed mean of /termination/episode_metric that counts as flat."""
+    """Plateau stop: the largest change of the windowed mean of /termination/episode_metric (over every step) that
+    counts as flat."""
     plateau_min_iterations: int = 1000
     """Plateau stop: never before this iteration."""
 
@@ -85,12 +88,27 @@ class AttackTask(LocomotionTask):
         self.env = resolve_spec(self.victim_spec).env_cfg(self.env)  # so does an unknown --victim-spec
         if self.shi:
             self.privileged = self.rnd = False
-        self._metric_history: list[float] = []  # /termination/episode_metric, one sample per chunk
+        self._metric_history: list[float] = []  # /termination/episode_metric's mean over each chunk's steps
+
+    def _chunk_mean(self, runner) -> list[float]:
+        """[/termination/episode_metric's mean over the steps since the last chunk], [] if none ran (one sync)."""
+        base = runner.env.env
+        total, steps = torch.cat([base.metric_sum, base.metric_steps]).tolist()
+        return [total / steps] if steps else []
+
+    def prepare_runner(self, runner) -> None:
+        """Continue a resumed run's plateau history and save it in every checkpoint. rsl-rl writes a chunk's
+        checkpoint before stop_reason runs, so the saved history adds the chunk's own mean."""
+        self._metric_history = list((runner.resumed_task_state or {}).get("metric_history", []))
+        runner.task_state = lambda: {"metric_history": self._metric_history + self._chunk_mean(runner)}
 
     def stop_reason(self, runner) -> str | None:
         """Called after every chunk of save_interval iterations: a reason to stop once the episode
-        termination metric has plateaued (the paper trains Stage II "to convergence"), else None."""
-        self._metric_history.append(float(runner.env.env.episode_termination_metric))  # one sync a chunk
+        termination metric, averaged over each chunk's steps, has plateaued (the paper trains Stage II
+        "to convergence"), else None."""
+        self._metric_history += self._chunk_mean(runner)
+        runner.env.env.metric_sum.zero_()  # the next chunk's mean starts here
+        runner.env.env.metric_steps.zero_()
         window = max(self.plateau_window // self.ppo.save_interval, 1)
         change = plateau_change(self._metric_history, window)
         it = runner.current_learning_iteration

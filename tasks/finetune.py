@@ -5,7 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
-from warpadv.config import EnvCfg, TerminationCfg
+from warpadv.config import AttackCfg, EnvCfg, TerminationCfg
+from warpadv.errors import UserError
 
 from .attack import AttackTask
 from .locomotion import LocomotionTask
@@ -33,6 +34,9 @@ class FinetuneTask(AttackTask):
         super().__post_init__()
         if self.shi:  # Shi's baseline: Shi's adversary (layout set above) and Shi's finetune scheme
             self.naive = True
+        if self.naive and self.attack.attacked_fraction != AttackCfg.attacked_fraction:
+            raise UserError(f"--naive/--shi attack 5% of the envs, but --attack.attacked-fraction "
+                            f"{self.attack.attacked_fraction} was given too: drop one of them")
 
     stop_reason = LocomotionTask.stop_reason  # no plateau stop: the p_max ramp spans all the iterations
 

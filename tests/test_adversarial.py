@@ -148,9 +148,41 @@ def test_plateau_change_compares_the_last_window_with_the_one_before() -> None:
     assert plateau_change([9.0, 0.7, 0.72, 0.69, 0.71], window=2) == pytest.approx(0.01)
 
 
-def _runner(metric: float, it: int) -> SimpleNamespace:
-    env = SimpleNamespace(env=SimpleNamespace(episode_termination_metric=torch.tensor(metric)))
-    return SimpleNamespace(env=env, current_learning_iteration=it, logger=SimpleNamespace(writer=None))
+def _runner(metric: float, it: int, steps: int = 24) -> SimpleNamespace:
+    """A chunk whose steps averaged `metric`."""
+    base = SimpleNamespace(metric_sum=torch.tensor([metric * steps]), metric_steps=torch.tensor([float(steps)]))
+    return SimpleNamespace(env=SimpleNamespace(env=base), current_learning_iteration=it,
+                           logger=SimpleNamespace(writer=None))
+
+
+def test_a_plateau_sample_is_the_metrics_mean_over_every_step_of_its_chunk() -> None:
+    """Go2Env._log_terminations sums the per-step metric on the device; stop_reason averages it once a chunk."""
+    state = SimpleNamespace(terminated_by=torch.zeros(4, 2, dtype=torch.int32), nan_resets=torch.zeros(1),
+                            _decayed_counts=torch.zeros(2), _held_counts=torch.zeros(2),
+                            episode_termination_metric=torch.zeros(1), metric_sum=torch.zeros(1),
+                            metric_steps=torch.zeros(1))
+    runner = SimpleNamespace(env=SimpleNamespace(env=state), current_learning_iteration=50,
+                             logger=SimpleNamespace(writer=None))
+    task, no = AttackTask(), torch.zeros(4, dtype=torch.bool)
+
+    def chunk(steps: list[tuple[list[int], list[int]]]) -> list[float]:
+        metrics = []
+        for fallen, timed_out in steps:  # these envs end their episode by a fall or a time-out
+            done = torch.zeros(4, dtype=torch.bool)
+            done[fallen + timed_out] = True
+            state.terminated_by.zero_()[fallen, 0] = 1
+            log = Go2Env._log_terminations(state, no, done, no)
+            metrics.append(float(log["/termination/episode_metric"]))
+        return metrics
+
+    first = chunk([([0], [1]), ([], []), ([2], []), ([], [0, 1, 3]), ([1], [])])
+    assert len(set(first)) > 2  # the EMA moves within the chunk: its last value is not its mean
+    task.stop_reason(runner)
+    assert task._metric_history == pytest.approx([sum(first) / len(first)])
+    assert state.metric_sum.item() == state.metric_steps.item() == 0  # read, then zeroed for the next chunk
+    second = chunk([([], [2]), ([3], []), ([], [])])
+    task.stop_reason(runner)
+    assert task._metric_history == pytest.approx([sum(first) / len(first), sum(second) / len(second)])
 
 
 def test_attack_stops_on_a_plateau_of_the_termination_metric_and_finetune_never_does() -> None:

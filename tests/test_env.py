@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from warpadv import robot
-from warpadv.config import EnvCfg
+from warpadv.config import EnvCfg, TerminationCfg
 from warpadv.env import Go2Env
 from warpadv.kernels.contact import NUM_PRIVILEGED
 
@@ -149,3 +149,12 @@ def test_diverged_state_never_reaches_the_solver(env: Go2Env) -> None:
     assert int(env.nan_resets) == before + 2 and extras["log"]["/env/nan_resets"] == 2
     assert all(torch.isfinite(v).all() for v in obs.values()) and torch.isfinite(rew).all()
     assert (rew[:2] == 0).all() and int(env.diverged.sum()) == 0
+
+
+def test_a_fall_on_the_last_step_is_no_time_out() -> None:
+    """Both end the episode, but PPO bootstraps a time-out: a fall must not pass as one."""
+    cfg = EnvCfg(terminations=TerminationCfg(episode_s=0.02, theta_limit=-1.0))  # every step falls and times out
+    e = Go2Env(cfg, 2, device="cpu")
+    _, _, dones, extras = e.step(torch.zeros(2, 12))
+    assert dones.tolist() == [1.0, 1.0] and extras["time_outs"].tolist() == [0.0, 0.0]
+    assert extras["log"]["/termination/time_out"].item() == 0.0

@@ -132,3 +132,47 @@ def test_a_stage_cut_by_the_time_limit_resumes_for_the_rest(root: Path, tmp_path
     progress = json.loads((log_dir / "progress.json").read_text())
     assert (progress["target"], progress["done"], progress["finished"]) == (5, 5, True)
     assert experiments.run("table4", "full", "attack", tmp_path, flags)[0] == second
+
+
+def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A kill leaves progress.json as its call wrote it before training and no summary: the next call resumes
+    from the newest checkpoint for exactly the iterations left, and a changed --time-limit-min keeps the stage."""
+    import warpadv.train
+
+    flags = (*SMOKE, "--iterations", "8", "--ppo.save-interval", "3")
+    log_dir, before = tmp_path / "stage1", {}
+
+    def train(task):
+        before["progress"] = (log_dir / "progress.json").read_text()
+        return real(task)
+
+    def kill() -> None:
+        (log_dir / "progress.json").write_text(before["progress"])
+        (log_dir / "summary.json").unlink()
+
+    real = warpadv.train.train
+    monkeypatch.setattr(warpadv.train, "train", train)
+    experiments.run("table5", "baseline", root=tmp_path, flags=(*flags, "--time-limit-min", "0"))  # iterations 0-3
+    kill()  # the first call, before any summary
+    [second] = experiments.run("table5", "baseline", root=tmp_path, flags=(*flags, "--time-limit-min", "0"))
+    assert (second["start_iteration"], second["iterations"]) == (4, 3)  # 4-6
+    kill()
+    [third] = experiments.run("table5", "baseline", root=tmp_path, flags=(*flags, "--time-limit-min", "60"))
+    assert (third["start_iteration"], third["iterations"]) == (7, 1) and Path(third["checkpoint"]).name == "model_7.pt"
+    progress = json.loads((log_dir / "progress.json").read_text())
+    assert (progress["first"], progress["done"], progress["finished"]) == (0, 8, True)
+
+
+def test_a_row_needs_a_finished_victim_and_adversary(tmp_path: Path) -> None:
+    """A stage cut short (here by the time limit) is not a row's victim or adversary unless passed as a flag."""
+    for log_dir in (tmp_path / "stage1", experiments.adversary_dir(tmp_path, "full")):
+        log_dir.mkdir(parents=True)
+        (log_dir / "progress.json").write_text(json.dumps({"args": [], "target": 8, "done": 4, "finished": False}))
+    with pytest.raises(UserError, match=r"Stage I under .* not finished: run `python scripts/paper.py table5 baseline"):
+        experiments.stage_args("table5", "ours", "attack", tmp_path, ())
+    args = experiments.stage_args("table5", "ours", "attack", tmp_path, ("--victim", "v.pt"))
+    assert "--victim" in args
+    with pytest.raises(UserError, match="adversary 'full', which is not finished.*or pass --adversary"):
+        experiments.stage_args("table5", "ours", "finetune", tmp_path, ("--victim", "v.pt"))
+    args = experiments.stage_args("table5", "ours", "finetune", tmp_path, ("--victim", "v.pt", "--adversary", "a.pt"))
+    assert args.count("--adversary") == 1

@@ -64,6 +64,21 @@ def test_history_holds_exactly_the_last_k_frames_of_a_scripted_sequence() -> Non
     assert (history.past() == frame(10).repeat(1, k - 1)).all()
 
 
+def test_history_past_builds_no_index_tensor_per_step(monkeypatch) -> None:
+    history = ObservationHistory(torch.zeros(2, 3), 4)
+    assert all(order.device == history.frames.device for order in history._orders)
+    getitem = torch.Tensor.__getitem__
+
+    def no_list_index(self, index):  # a list index is a new host tensor copied to the device: a sync on cuda
+        assert not isinstance(index, list), "past() indexed its frames by a Python list"
+        return getitem(self, index)
+
+    monkeypatch.setattr(torch.Tensor, "__getitem__", no_list_index)
+    for t in range(5):  # every ring position
+        history.push(torch.full((2, 3), float(t + 1)))
+        assert history.past().shape == (2, 9)
+
+
 def _time_out_next_step(env: Go2Env, envs: list[int]) -> None:
     env.episode_length_buf[envs] = int(env.max_episode_length) - 1
 
@@ -137,6 +152,16 @@ def test_a_gru_adversary_survives_save_resume_and_a_frozen_finetune(gru_runs: di
     evaluated = attack_success(ROOT / "assets" / "policies" / "locomotion.pt", gru_runs["resumed"]["checkpoint"],
                                num_envs=2, steps=3, attack=AttackCfg(command=False, observation=False))
     assert evaluated["steps"] == 3  # the evaluation rebuilt the GRU from its checkpoint (a 259-input MLP would not load)
+
+
+def test_a_force_only_ablated_adversary_evaluates_as_its_checkpoint_records(tmp_path: Path) -> None:
+    run = train(_small_ppo(AttackTask(**SMALL, air_time=False, log_dir=str(tmp_path))))
+    meta = load_checkpoint(run["checkpoint"], "--adversary")["infos"]
+    assert (meta["attack"]["force"], meta["attack"]["command"], meta["attack"]["observation"]) == (True, False, False)
+    assert meta["privileged"] == [b for b in BLOCKS if b != "air_time"]
+    # no attack or privileged override: AttackCfg() and every block would not fit its widths
+    evaluated = attack_success(ROOT / "assets" / "policies" / "locomotion.pt", run["checkpoint"], num_envs=2, steps=3)
+    assert evaluated["steps"] == 3
 
 
 @pytest.mark.parametrize("flags, width", [

@@ -73,6 +73,21 @@ def test_fractional_probability_survives_the_rollout_storage() -> None:
     assert not torch.allclose(st.returns[:, 0], plain[:, 0]) and torch.allclose(st.returns[:, 1], plain[:, 1])
 
 
+def test_time_out_bootstrap_is_discounted_by_the_survival_probability() -> None:
+    """rsl-rl adds gamma V(s_t) to a timed-out step's reward; under CaT that continuation survives with (1 - delta)."""
+    n = 4
+    obs = TensorDict({"policy": torch.randn(n, 5)}, batch_size=[n])
+    cfg = PPOCfg(num_steps_per_env=1, actor_hidden=(8,), critic_hidden=(8,)).runner_cfg(
+        {"actor": ["policy"], "critic": ["policy"]}, algorithm_class="warpadv.ppo:CaTPPO")
+    cfg["multi_gpu"] = None
+    alg = CaTPPO.construct_algorithm(obs, SimpleNamespace(num_envs=n, num_actions=2), cfg, "cpu")
+    probs, time_outs = torch.tensor([0.0, 0.5, 1.0, 0.5]), torch.tensor([1.0, 1.0, 1.0, 0.0])
+    alg.act(obs)
+    values = alg.transition.values[:, 0].clone()
+    alg.process_env_step(obs, torch.zeros(n), time_outs, {"termination_prob": probs, "time_outs": time_outs})
+    torch.testing.assert_close(alg.storage.rewards[0, :, 0], alg.gamma * values * time_outs * (1 - probs))
+
+
 @pytest.mark.parametrize("p", [0.0, 0.25])
 def test_probability_lowers_the_return_of_positive_rewards(p: float) -> None:
     r = torch.ones(4, 1, 1)

@@ -137,6 +137,25 @@ def test_chunks_and_a_resume_learn_what_one_straight_run_learns(tmp_path: Path, 
     assert resumed["p_max_end"] == pytest.approx(straight["p_max_end"])
 
 
+def test_a_resumed_attack_continues_its_plateau_history(tmp_path: Path) -> None:
+    """Stage II's plateau history rides in the checkpoint, so a resume does not restart the stop rule's windows."""
+    def attack(log_dir: str, **kwargs) -> AttackTask:
+        task = AttackTask(device="cpu", num_envs=2, force_only=True, log_dir=str(tmp_path / log_dir), **kwargs)
+        task.ppo = PPOCfg(save_interval=2, num_steps_per_env=4, num_learning_epochs=1, num_mini_batches=1)
+        return task
+
+    first = attack("first", iterations=4)  # chunks: iterations 0-2 (model_2), then 3 (model_3)
+    train(first)
+    history = [load_checkpoint(tmp_path / "first" / f"model_{i}.pt", "--resume")["infos"]["task_state"]
+               ["metric_history"] for i in (2, 3)]
+    assert history[0] == first._metric_history[:1] and len(history[1]) == 2  # each with its own chunk's mean
+    resumed = attack("resumed", iterations=2, resume=str(tmp_path / "first" / "model_2.pt"))
+    train(resumed)  # iterations 3-4: one chunk, which ends the run (no stop_reason call)
+    assert resumed._metric_history == history[0]  # continued from the checkpoint, not started empty
+    after = load_checkpoint(tmp_path / "resumed" / "model_4.pt", "--resume")["infos"]["task_state"]
+    assert after["metric_history"][:1] == history[0] and len(after["metric_history"]) == 2
+
+
 @dataclass
 class _StopsAfterAChunk(LocomotionTask):
     def stop_reason(self, runner) -> str | None:

@@ -145,3 +145,12 @@ def test_cuda_without_gpu_is_refused() -> None:
         pytest.skip("a GPU is visible")
     result = run_cli("--device", "cuda")
     assert result.returncode == 2 and "no CUDA GPU is visible" in result.stderr
+
+
+def test_naive_finetune_refuses_an_explicit_attacked_fraction() -> None:
+    from warpadv.config import AttackCfg
+    from warpadv.errors import UserError
+
+    with pytest.raises(UserError, match="--naive/--shi attack 5% of the envs"):
+        FinetuneTask(naive=True, attack=AttackCfg(attacked_fraction=0.5))
+    assert FinetuneTask(shi=True).naive

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from rsl_rl.models import MLPModel
+from rsl_rl.models import MLPModel, RNNModel
 from tensordict import TensorDict
 
 from warpadv import evaluate as ev
@@ -185,6 +185,15 @@ def test_a_file_that_does_not_fit_its_spec_fails_in_one_line(tmp_path: Path) -> 
         assert "\n" not in str(err.value)
     with pytest.raises(UserError, match="unknown --victim-spec 'isaac'"):
         AttackTask(victim=str(ts_path), victim_spec="isaac")
+
+
+def test_a_recurrent_victim_fails_in_one_line(tmp_path: Path) -> None:
+    obs = TensorDict({"policy": torch.zeros(1, NUM_OBS)}, batch_size=[1])
+    model = RNNModel(obs, {"actor": ["policy"]}, "actor", 12, hidden_dims=[32], rnn_type="gru", rnn_hidden_dim=16)
+    torch.save({"actor_state_dict": model.state_dict()}, tmp_path / "gru.pt")
+    with pytest.raises(UserError, match="recurrent actor, but warpadv expects an MLP victim") as err:
+        check_victim(tmp_path / "gru.pt")
+    assert "\n" not in str(err.value)
 
 
 class TwoInputs(torch.nn.Module):

@@ -229,12 +229,18 @@ class FinetuneEnv(_Wrapper):
         return self._obs, rewards, dones, extras
 
 
-def under_frozen_adversary(env: Go2Env, attack: Attack, path, privileged: tuple[str, ...],
-                           memory: str | None = None) -> FinetuneEnv:
-    """`env` attacked by the frozen adversary of checkpoint `path`, which sees the `privileged` blocks
-    and remembers as `memory` (None: as its checkpoint records; its weights tell an MLP from a GRU)."""
+def under_frozen_adversary(env: Go2Env, attack: Attack | None, path, privileged: tuple[str, ...] | None = None,
+                           memory: str | None = None, seed: int = 0) -> FinetuneEnv:
+    """`env` attacked by the frozen adversary of checkpoint `path`, which attacks as `attack`, sees the
+    `privileged` blocks and remembers as `memory`; each None: as its checkpoint records (the attack seeded
+    by `seed`; older checkpoints: AttackCfg() and every block; its weights tell an MLP from a GRU)."""
+    meta = infos(load_checkpoint(path, "--adversary"))
+    if attack is None:
+        attack = Attack(AttackCfg(**meta.get("attack", {})), env, seed=seed)
+    if privileged is None:
+        privileged = tuple(meta.get("privileged", PRIVILEGED_BLOCKS))
     if memory is None:
-        memory = recorded_memory(infos(load_checkpoint(path, "--adversary")))
+        memory = recorded_memory(meta)
     history = adversary_history(env, privileged, memory)
     obs = TensorDict({"adversary": adversary_observation(env, privileged, history)}, batch_size=[env.num_envs])
     adversary = load_frozen_policy(path, obs, "adversary", attack.num_actions, "adversary")

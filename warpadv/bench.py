@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 import warp as wp
 
-from . import robot
+from .checkpoint import base_env
 from .config import EnvCfg, SolverCfg
 from .env import Go2Env
 from .evaluate import as_policy, eval_cfg
@@ -56,11 +56,6 @@ def _rate(fn, env: Go2Env, steps: int, warmup: int = 3) -> float:
     return env.num_envs * steps / (time.perf_counter() - start)
 
 
-def _base(env) -> Go2Env:
-    """The Go2Env under an attack or finetune wrapper."""
-    return getattr(env, "env", env)
-
-
 def record_actions(env, policy, steps: int) -> torch.Tensor:
     """(steps, envs, actions) that `policy` takes in `env`, sampled as in training (resets included)."""
     out = torch.empty(steps, env.num_envs, env.num_actions, device=env.device)
@@ -83,7 +78,7 @@ def raw_physics_rate(env: Go2Env, steps: int, actions: torch.Tensor | None = Non
                 env.state_0, env.state_1 = env.state_1, env.state_0
     def step(i: int) -> None:
         if actions is not None:
-            env.joint_target[:, 7:] = env.default_q + robot.ACTION_SCALE * actions[i % len(actions)]
+            env.joint_target[:, 7:] = env.default_q + env.cfg.robot.action_scale * actions[i % len(actions)]
         wp.capture_launch(cap.graph)
 
     return _rate(step, env, steps)
@@ -92,7 +87,7 @@ def raw_physics_rate(env: Go2Env, steps: int, actions: torch.Tensor | None = Non
 def env_step_rate(env, steps: int, actions: torch.Tensor | None = None) -> float:
     zero = torch.zeros(env.num_envs, env.num_actions, device=env.device)
     with torch.inference_mode():
-        return _rate(lambda i: env.step(zero if actions is None else actions[i % len(actions)]), _base(env), steps)
+        return _rate(lambda i: env.step(zero if actions is None else actions[i % len(actions)]), base_env(env), steps)
 
 
 def train_rate(task, env, iterations: int) -> float:
@@ -101,7 +96,7 @@ def train_rate(task, env, iterations: int) -> float:
     cfg = {**task.runner_cfg(env), "save_interval": 10**9}  # no checkpoint inside the few timed iterations
     runner = Runner(env, cfg, log_dir=tempfile.mkdtemp(), device=env.device)
     runner.learn(1)
-    base = _base(env)
+    base = base_env(env)
     _sync(base)
     start = time.perf_counter()
     runner.learn(iterations)
@@ -118,7 +113,7 @@ def _rows(task, env, steps: int, iterations: int) -> dict:
     actions are the untrained policy's, sampled with its exploration noise: what training starts from."""
     runner = _untrained_runner(task, env)
     actions = record_actions(env, runner.alg.act, steps)
-    base = _base(env)
+    base = base_env(env)
     row = {"task": task.name, "num_envs": env.num_envs,
            "raw_physics": raw_physics_rate(base, steps), "env_step": env_step_rate(env, steps)}
     base.reset()  # the replays start from standing robots, as the recording did

@@ -4,7 +4,8 @@ it stopped, and the checks of a checkpoint against a task that run before the si
 The extra state rides in rsl-rl's `infos` slot, so rsl-rl's own loaders still read the file:
 infos = {"task", "reward_weights", "memory" (the adversary's --memory), "obs_groups", "env_state":
 {the terrain type and level of every env, the CaT step counter and ramp length (the p_max progress),
-c_max}}. RND's and the optimizers' states travel in PPO.save, the observation normalizers inside the models.
+c_max}, "task_state": the task's own (AttackTask: {"metric_history"}, its plateau stop's per-chunk means)}.
+RND's and the optimizers' states travel in PPO.save, the observation normalizers inside the models.
 """
 
 from __future__ import annotations

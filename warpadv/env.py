@@ -177,6 +177,7 @@ class Go2Env(VecEnv):
         self.termination_prob = buf(n)
         self.nan_resets = buf(1)
         self._decayed_counts, self._held_counts = buf(2), buf(2)  # _log_terminations' running state
+        self.metric_sum, self.metric_steps = buf(1), buf(1)  # episode_metric's sum over steps, read and zeroed a chunk
 
         self.wp_arrays = {name: wp.from_torch(getattr(self, name), dtype=dt) for name, dt in [
             ("actions", wp.float32), ("last_actions", wp.float32), ("last_joint_qd", wp.float32), ("scan", wp.float32),
@@ -355,6 +356,7 @@ class Go2Env(VecEnv):
         else:
             terminated = self.terminated_by.any(dim=1) | bad
         done = terminated | time_out
+        time_out = time_out & ~terminated  # a fall on the last step is a fall: PPO must not bootstrap it
         self.dones = done.float()
         self.reward.masked_fill_(bad, 0.0)
         self.contact_forces.masked_fill_(bad[:, None, None], 0.0)
@@ -406,7 +408,8 @@ class Go2Env(VecEnv):
         self.reward.mul_(1.0 - self.termination_prob)
 
     def _log_terminations(self, time_out: torch.Tensor, done: torch.Tensor, bad: torch.Tensor) -> dict:
-        """Per-step term rates, NaN resets and the termination metric in both forms (see evaluate.attack_success)."""
+        """Per-step term rates, NaN resets, the termination metric in both forms (see evaluate.attack_success)
+        and its running sum over steps for the plateau stop (tasks/attack.py)."""
         fired = self.terminated_by * ~bad[:, None]
         log = {"/termination/" + n: r for n, r in zip(terminations.TERMINATION_TERMS, fired.float().mean(dim=0))}
         log["/termination/time_out"] = time_out.float().mean()
@@ -414,6 +417,8 @@ class Go2Env(VecEnv):
         self.nan_resets += log["/env/nan_resets"]
         d = self._decayed_counts.mul_(0.99).add_(torch.stack([fired.sum(), done.sum()]))  # terminations, episodes
         log["/termination/episode_metric"] = self.episode_termination_metric.copy_(d[0] / d[1].clamp(min=1e-6)).clone()
+        self.metric_sum += self.episode_termination_metric  # Stage II's plateau stop averages every step
+        self.metric_steps += 1
         ended = torch.stack([(fired * done[:, None]).sum(), time_out.sum()]).cumsum(0)  # terms, terms + time-outs
         self._held_counts.copy_(torch.where(done.any(), ended, self._held_counts))  # IsaacLab logs only on resets
         log["/termination/count_per_step"], log["/termination/count_per_step_with_time_out"] = self._held_counts.clone()

@@ -21,7 +21,7 @@ import torch
 from matplotlib.figure import Figure
 from tensordict import TensorDict
 
-from .adversarial import PRIVILEGED_BLOCKS, Attack, AttackCfg, under_frozen_adversary
+from .adversarial import Attack, AttackCfg, under_frozen_adversary
 from .config import CommandCfg, EnvCfg, RandomizationCfg, TerminationCfg
 from .env import Go2Env
 from .errors import UserError
@@ -146,9 +146,10 @@ class TerminationCounter:
 
 def attack_success(victim: PolicyLike, adversary: str | Path | None = None, num_envs: int = 240, steps: int = 3000,
                    device: str = "cpu", attack: AttackCfg | None = None,
-                   privileged: tuple[str, ...] = tuple(PRIVILEGED_BLOCKS), episode_s: float = 20.0,
+                   privileged: tuple[str, ...] | None = None, episode_s: float = 20.0,
                    randomize: bool = True, seed: int = 0, victim_spec: Spec = "warpadv") -> dict:
     """Termination metric of the frozen victim under the frozen adversary (None: no attack), in two forms.
+    The adversary attacks as `attack` and sees the `privileged` blocks, each as its checkpoint records when None.
 
     - Per episode (ours, `/termination/episode_metric` in training): terminations summed over the
       termination terms, divided by the finished episodes; `per_term` splits it, `fall_rate` counts an
@@ -167,9 +168,9 @@ def attack_success(victim: PolicyLike, adversary: str | Path | None = None, num_
     env, policy = make_env(victim, num_envs, device, seed, victim_spec, episode_s=episode_s, randomize=randomize)
     vec = env
     if adversary is not None:
-        attack_state = Attack(attack or AttackCfg(), env, seed=seed)
+        attack_state = Attack(attack, env, seed=seed) if attack is not None else None
         # its observations carry the adversary's noise; its GRU state or history as its checkpoint's --memory
-        vec = under_frozen_adversary(env, attack_state, Path(adversary), privileged)
+        vec = under_frozen_adversary(env, attack_state, Path(adversary), privileged, seed=seed)
     counter = TerminationCounter(len(TERMINATION_TERMS), env.device)
     obs = vec.get_observations()
     for _ in range(steps):

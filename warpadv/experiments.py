@@ -112,22 +112,30 @@ def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "fi
     r = row(table, name)
     if stage == "locomotion":
         return ["--task", "locomotion", "--log-dir", str(root / "stage1"), *flags]
-    victim = [] if _has(flags, "--victim") else ["--victim", c] if (c := _checkpoint(root / "stage1")) else []
+    stage1 = root / "stage1"
+    if not _has(flags, "--victim") and stage1.is_dir() and not _finished(stage1):  # no stage1: the shipped victim
+        raise UserError(f"Stage I under {stage1} is not finished: run `python scripts/paper.py table5 baseline "
+                        f"--root {root}` until it finishes, or pass --victim")
+    victim = [] if _has(flags, "--victim") else ["--victim", c] if (c := _checkpoint(stage1)) else []
     adversary = ADVERSARIES[r.adversary]
+    adv_dir = adversary_dir(root, r.adversary)
     if stage == "attack":
-        return ["--task", "attack", "--log-dir", str(adversary_dir(root, r.adversary)), *victim, *adversary, *flags]
-    ckpt = _checkpoint(adversary_dir(root, r.adversary))
-    if ckpt is None and not _has(flags, "--adversary"):
-        raise UserError(f"{table} row '{name}' needs the adversary '{r.adversary}', which has no summary.json under "
-                        f"{adversary_dir(root, r.adversary)}: train it first with "
-                        f"`python scripts/paper.py {table} {name} --stage attack`")
-    return ["--task", "finetune", "--log-dir", str(root / "finetune" / name), *victim,
-            *(["--adversary", ckpt] if ckpt and not _has(flags, "--adversary") else []), *adversary, *r.finetune, *flags]
+        return ["--task", "attack", "--log-dir", str(adv_dir), *victim, *adversary, *flags]
+    if _has(flags, "--adversary"):
+        given = []
+    elif _finished(adv_dir):
+        given = ["--adversary", _checkpoint(adv_dir)]
+    else:
+        raise UserError(f"{table} row '{name}' needs the adversary '{r.adversary}', which is not finished under "
+                        f"{adv_dir}: run `python scripts/paper.py {table} {name} --stage attack` until it finishes, "
+                        "or pass --adversary")
+    return ["--task", "finetune", "--log-dir", str(root / "finetune" / name), *victim, *given, *adversary,
+            *r.finetune, *flags]
 
 
 def _progress(log_dir: Path) -> dict | None:
-    """What the chunks of a stage have done so far: {"args", "target", "done", "finished"} (None: never
-    run by this module)."""
+    """What the chunks of a stage have done so far: {"args", "target", "first" (its first iteration), "done",
+    "finished"} (None: never run by this module)."""
     path = log_dir / "progress.json"
     return json.loads(path.read_text()) if path.is_file() else None
 
@@ -139,6 +147,13 @@ def _finished(log_dir: Path) -> bool:
     return progress["finished"] if progress else _checkpoint(log_dir) is not None
 
 
+def _experiment(args: list[str]) -> list[str]:
+    """args less --time-limit-min, which bounds one call, not what the stage learns."""
+    limit = {i for i, a in enumerate(args) if a == "--time-limit-min"}
+    return [a for i, a in enumerate(args)
+            if i not in limit and i - 1 not in limit and not a.startswith("--time-limit-min=")]
+
+
 def _train_stage(args: list[str]) -> dict:
     """Train one stage; a stage cut short earlier (time limit, killed) resumes from its newest checkpoint for
     the iterations it still has to run, so a row split over GPU calls learns what one long run would."""
@@ -146,27 +161,38 @@ def _train_stage(args: list[str]) -> dict:
 
     import tyro
 
+    from .checkpoint import load_checkpoint
     from .tasks import TASKS
     from .train import train
 
     task = tyro.cli(TASKS[args[1]], args=args[2:])
     log_dir = Path(task.log_dir)
     progress = _progress(log_dir)
-    if progress is None or progress["args"] != args:  # another experiment in this folder starts afresh
-        progress = {"args": args, "target": task.iterations, "done": 0, "finished": False}
+    fresh = progress is None or _experiment(progress["args"]) != _experiment(args)
+    if fresh:  # another experiment in this folder starts afresh
+        progress = {"args": args, "target": task.iterations, "first": None, "done": 0, "finished": False}
     elif progress["finished"]:
         print(f"{log_dir}: finished already ({progress['done']} iterations)")
         return json.loads((log_dir / "summary.json").read_text())
-    newest = max(log_dir.glob("model_*.pt"), key=lambda f: int(f.stem.split("_")[1]), default=None)
-    if progress["done"] and newest is not None and task.resume is None:
-        # A killed chunk's iterations since its last summary are not counted: it reruns at most one chunk's worth.
-        task = dataclasses.replace(task, resume=str(newest), iterations=progress["target"] - progress["done"])
+    progress["args"] = args
+    saved = {int(f.stem.split("_")[1]): f for f in log_dir.glob("model_*.pt")}
+    if not fresh and saved and task.resume is None:
+        # Count by checkpoint iterations, as a killed call leaves no summary. A first call killed before its
+        # summary leaves no first iteration: its oldest checkpoint stands in (rsl-rl saves iteration 0, or the
+        # first multiple of save_interval after a --resume), so the stage runs at most one chunk short.
+        if progress.get("first") is None:
+            progress["first"] = min(saved)
+        newest = saved[max(saved)]
+        to_go = progress["first"] + progress["target"] - int(load_checkpoint(newest, "--resume")["iter"]) - 1
+        task = dataclasses.replace(task, resume=str(newest), iterations=to_go)
         print(f"{log_dir}: resuming from {newest.name}, {task.iterations} of {progress['target']} iterations to go")
     log_dir.mkdir(parents=True, exist_ok=True)
     (log_dir / "progress.json").write_text(json.dumps(progress))
     summary = train(task)
     reason = summary.get("stop_reason")
-    progress["done"] += summary["iterations"]
+    if progress.get("first") is None:
+        progress["first"] = summary["start_iteration"]
+    progress["done"] = summary["start_iteration"] + summary["iterations"] - progress["first"]
     progress["finished"] = progress["done"] >= progress["target"] or not (reason or "").startswith("--time-limit-min")
     (log_dir / "progress.json").write_text(json.dumps(progress))
     return summary

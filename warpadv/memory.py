@@ -69,6 +69,10 @@ class ObservationHistory:
     def __init__(self, first: torch.Tensor, length: int):
         self.frames = first.unsqueeze(0).repeat(length, 1, 1)  # (length, envs, dim)
         self.newest = length - 1  # the slot of the latest frame: the same for every env, a host int
+        # past()'s frame order for each slot of the latest frame, built once on the frames' device:
+        # indexing by a Python list would copy a new index tensor to the device every step
+        slots = torch.arange(length, device=first.device)
+        self._orders = [(newest - slots[1:]) % length for newest in range(length)]
 
     def push(self, frame: torch.Tensor, reset: torch.Tensor | None = None) -> None:
         """Append this step's frame; envs where `reset` (bool, envs) is set (all when None) start over."""
@@ -79,6 +83,4 @@ class ObservationHistory:
 
     def past(self) -> torch.Tensor:
         """(envs, (length - 1) * dim): every frame but the latest, the most recent first."""
-        n = len(self.frames)
-        order = [(self.newest - i) % n for i in range(1, n)]
-        return self.frames[order].transpose(0, 1).flatten(1)
+        return self.frames.index_select(0, self._orders[self.newest]).transpose(0, 1).flatten(1)

@@ -240,7 +240,10 @@ class CaTPPO(FastPPO):
         st = self.storage
         if self.termination_prob is None:
             self.termination_prob = torch.zeros(st.num_transitions_per_env, st.num_envs, 1, device=self.device)
-        self.termination_prob[st.step] = extras["termination_prob"].view(-1, 1).to(self.device)
+        delta = extras["termination_prob"].view(-1).to(self.device)
+        self.termination_prob[st.step] = delta.view(-1, 1)
+        if "time_outs" in extras:  # rsl-rl's time-out bootstrap continues the return: it survives with (1 - delta)
+            extras = {**extras, "time_outs": extras["time_outs"].to(self.device) * (1.0 - delta)}
         super().process_env_step(obs, rewards, dones, extras)
 
     def compute_returns(self, obs: TensorDict) -> None:

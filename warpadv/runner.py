@@ -9,6 +9,7 @@ Runner.save writes rsl-rl's checkpoint with warpadv's training state in its `inf
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
@@ -94,13 +95,18 @@ class Runner(OnPolicyRunner):
             gpu_global_rank=self.gpu_global_rank, device=self.device,
         )
 
+    # The task's own state across --resume (AttackTask's plateau history): task_state, set by the task,
+    # gives what to save; train.py puts the saved dict in resumed_task_state before task.prepare_runner.
+    task_state: Callable[[], dict] | None = None
+    resumed_task_state: dict | None = None
+
     def save(self, path: str, infos: dict | None = None) -> None:
-        """rsl-rl's checkpoint (models, optimizers, RND, iter) with the metadata, obs groups and env state
-        in `infos`; written to a temporary file and renamed, so a kill mid-save leaves no torn file."""
+        """rsl-rl's checkpoint (models, optimizers, RND, iter) with the metadata, obs groups, env state and
+        task state in `infos`; written to a temporary file and renamed, so a kill mid-save leaves no torn file."""
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = {**self.meta, "obs_groups": self.cfg["obs_groups"], "env_state": env_state(self.env),
-                          **(infos or {})}
+                          "task_state": self.task_state() if self.task_state else {}, **(infos or {})}
         torch.save(saved, f"{path}.tmp")
         os.replace(f"{path}.tmp", path)
         self.logger.save_model(path, self.current_learning_iteration)

@@ -108,10 +108,13 @@ def train(task) -> dict:
     env = task.make_env(device, num_envs)
     meta = {"task": task.name, "reward_weights": _jsonable(getattr(task, "reward_weights", None)),
             "memory": getattr(task, "memory", None)}  # the adversary's --memory (warpadv/memory.py)
+    if hasattr(task, "attack_cfg"):  # the adversary's action spaces and observation, to rebuild it for evaluation
+        meta |= {"attack": dataclasses.asdict(task.attack_cfg()), "privileged": list(task.privileged_blocks())}
     runner = Runner(env, task.runner_cfg(env), log_dir=str(log_dir), device=device, meta=meta)
     if task.resume:
-        state = load_runner_state(runner, task.resume).get("env_state")
-        print(f"--resume {task.resume}: {restore_env_state(env, state)}")
+        saved = load_runner_state(runner, task.resume)
+        print(f"--resume {task.resume}: {restore_env_state(env, saved.get('env_state'))}")
+        runner.resumed_task_state = saved.get("task_state")
     task.prepare_runner(runner)
     start_it = runner.current_learning_iteration
     start = time.time()

@@ -77,7 +77,11 @@ def _width(path: Path, fmt: str, candidates: list[int]) -> tuple[int, int]:
         with torch.inference_mode():
             width = _torchscript_width(module, candidates)
             return width, int(module(torch.zeros(1, width)).shape[-1])
-    dims = mlp_dims(load_checkpoint(path, "--victim")["actor_state_dict"])
+    state = load_checkpoint(path, "--victim")["actor_state_dict"]
+    if "rnn.rnn.weight_hh_l0" in state:  # its hidden state would never be reset where episodes end
+        raise UserError(f"--victim checkpoint {path} has a recurrent actor, but warpadv expects an MLP victim: "
+                        "recurrent victims are not supported yet (export the policy with its state handling)")
+    dims = mlp_dims(state)
     if not dims:
         raise UserError(f"--victim checkpoint {path} has no MLP actor: pass an rsl-rl MLPModel checkpoint")
     return dims[0], dims[-1]
