@@ -4,6 +4,7 @@ Runner's checkpoints carry the training state in a file that rsl-rl's own runner
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import pytest
 import torch
@@ -87,3 +88,15 @@ def test_runner_checkpoints_carry_the_training_state_and_rsl_rl_reads_them(tmp_p
     state = infos["env_state"]
     assert state["terrain_level"].tolist() == [3, 5, 1] and state["terrain_type"].tolist() == [0, 2, 4]
     assert state["common_step_counter"] == 7 + 3 * 4 and state["c_max"].tolist() == [0.5, 50.0]
+
+
+def test_a_chunk_writes_its_last_checkpoint_once(tmp_path, monkeypatch) -> None:
+    """rsl-rl saves model_N.pt periodically and again at the end of learn(); the second write is skipped."""
+    cfg = PPOCfg(num_steps_per_env=4, save_interval=2, actor_hidden=(8,), critic_hidden=(8,), num_mini_batches=1,
+                 num_learning_epochs=1).runner_cfg({"actor": ["policy"], "critic": ["policy"]})
+    runner = Runner(_StandInEnv(), cfg, log_dir=str(tmp_path), meta={"task": "stand_in"})
+    written = []
+    monkeypatch.setattr(torch, "save", lambda obj, path: (written.append(Path(path).name), open(path, "wb").close()))
+    runner.learn(3)  # iterations 0-2: periodic saves at 0 and 2, then the final save of 2 again
+    runner.logger.close()
+    assert written == ["model_0.pt.tmp", "model_2.pt.tmp"]

@@ -99,10 +99,15 @@ class Runner(OnPolicyRunner):
     # gives what to save; train.py puts the saved dict in resumed_task_state before task.prepare_runner.
     task_state: Callable[[], dict] | None = None
     resumed_task_state: dict | None = None
+    _last_save: tuple[str, int] | None = None  # (path, iteration) of the last checkpoint written
 
     def save(self, path: str, infos: dict | None = None) -> None:
         """rsl-rl's checkpoint (models, optimizers, RND, iter) with the metadata, obs groups, env state and
-        task state in `infos`; written to a temporary file and renamed, so a kill mid-save leaves no torn file."""
+        task state in `infos`; written to a temporary file and renamed, so a kill mid-save leaves no torn file.
+        A chunk ends on a periodic save, which rsl-rl's final save would write again: that one is skipped."""
+        if (path, self.current_learning_iteration) == self._last_save:
+            return
+        self._last_save = (path, self.current_learning_iteration)
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = {**self.meta, "obs_groups": self.cfg["obs_groups"], "env_state": env_state(self.env),
