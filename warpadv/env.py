@@ -33,6 +33,14 @@ DIVERGED_SPEED = 500.0  # m/s or rad/s: no coordinate of a Go2 moves this fast u
 SCAN_POINTS = np.stack(np.meshgrid(np.linspace(-0.8, 0.8, 17), np.linspace(-0.5, 0.5, 11), indexing="ij"), -1)
 
 
+def hold_termination_counts(held: torch.Tensor, fired: torch.Tensor, done: torch.Tensor,
+                            time_out: torch.Tensor) -> torch.Tensor:
+    """IsaacLab's termination counts, [envs ended by the terms, by the terms or a time-out], written into
+    `held` on steps where some env resets and kept otherwise, as IsaacLab logs them; fired is (envs, terms)."""
+    ended = torch.stack([(fired * done[:, None]).sum(), time_out.sum()]).cumsum(0)
+    return held.copy_(torch.where(done.any(), ended, held))
+
+
 class Go2Env(VecEnv):
     """rsl-rl VecEnv of `num_envs` Go2s, one Newton world each, on rough terrain."""
 
@@ -419,9 +427,8 @@ class Go2Env(VecEnv):
         log["/termination/episode_metric"] = self.episode_termination_metric.copy_(d[0] / d[1].clamp(min=1e-6)).clone()
         self.metric_sum += self.episode_termination_metric  # Stage II's plateau stop averages every step
         self.metric_steps += 1
-        ended = torch.stack([(fired * done[:, None]).sum(), time_out.sum()]).cumsum(0)  # terms, terms + time-outs
-        self._held_counts.copy_(torch.where(done.any(), ended, self._held_counts))  # IsaacLab logs only on resets
-        log["/termination/count_per_step"], log["/termination/count_per_step_with_time_out"] = self._held_counts.clone()
+        held = hold_termination_counts(self._held_counts, fired, done, time_out)
+        log["/termination/count_per_step"], log["/termination/count_per_step_with_time_out"] = held.clone()
         return log
 
     def _update_curriculum(self, done: torch.Tensor) -> None:

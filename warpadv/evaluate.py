@@ -23,7 +23,7 @@ from tensordict import TensorDict
 
 from .adversarial import Attack, AttackCfg, under_frozen_adversary
 from .config import CommandCfg, EnvCfg, RandomizationCfg, TerminationCfg
-from .env import Go2Env
+from .env import Go2Env, hold_termination_counts
 from .errors import UserError
 from .export import export_policy
 from .kernels.terminations import TERMINATION_TERMS
@@ -117,9 +117,7 @@ class TerminationCounter:
         self.falls += fired.any(dim=1).sum()
         self.episodes += done.sum()
         self.time_outs += time_out.sum()
-        ended = torch.stack([fired.sum(), time_out.sum()]).cumsum(0)
-        self.held.copy_(torch.where(done.any(), ended, self.held))
-        self.held_sum += self.held
+        self.held_sum += hold_termination_counts(self.held, fired, done, time_out)
         self.reset_steps += done.any()
 
     def result(self) -> dict:

@@ -10,7 +10,7 @@ from tensordict import TensorDict
 
 from .errors import UserError
 from .memory import recurrent_cfg
-from .train import load_checkpoint, require_checkpoint
+from .checkpoint import load_checkpoint, mlp_dims, require_checkpoint
 
 POLICY_DIR = Path(__file__).resolve().parent.parent / "assets" / "policies"
 SHIPPED = {"victim": POLICY_DIR / "locomotion.pt", "adversary": POLICY_DIR / "adversary.pt"}
@@ -34,11 +34,9 @@ def load_frozen_policy(path: Path, obs: TensorDict, obs_group: str, num_actions:
     """Rebuild the actor stored in `path` (its layer sizes are read from the weights) for inputs
     obs[obs_group], frozen, in eval mode, on the device of the observations."""
     state = load_checkpoint(path, f"--{role}")["actor_state_dict"]
-    layers = sorted((k for k in state if k.startswith("mlp.") and k.endswith(".weight")),
-                    key=lambda k: int(k.split(".")[1]))
     rnn = recurrent_cfg(state)  # {} for an MLP; a --memory gru adversary reads its input through the GRU
-    in_dim = state["rnn.rnn.weight_ih_l0" if rnn else layers[0]].shape[1]
-    out_dim = state[layers[-1]].shape[0]
+    dims = mlp_dims(state)
+    in_dim, out_dim = dims[0], dims[-1]
     want_in = obs[obs_group].shape[-1]
     if (in_dim, out_dim) != (want_in, num_actions):
         raise UserError(f"--{role} checkpoint {path} maps {in_dim} observations to {out_dim} actions, but this "
@@ -47,7 +45,7 @@ def load_frozen_policy(path: Path, obs: TensorDict, obs_group: str, num_actions:
     has_dist = any(k.startswith("distribution.") for k in state)
     model = (RNNModel if rnn else MLPModel)(
         obs, {"actor": [obs_group]}, "actor", num_actions, **rnn,
-        hidden_dims=[state[k].shape[0] for k in layers[:-1]],
+        hidden_dims=dims[1:-1],
         obs_normalization="obs_normalizer._mean" in state,
         distribution_cfg={"class_name": "GaussianDistribution"} if has_dist else None,
     )
