@@ -82,7 +82,7 @@ def test_blind_observation_drops_the_linear_velocity_and_the_scan():
     sim.step(np.full(12, 0.2, np.float32))
     cmd = np.array([0.5, -0.2, 0.1], np.float32)
     full, blind = sim.observation(cmd, blind=False), sim.observation(cmd, blind=True)
-    assert blind.shape == (sim2sim.BLIND_OBS,)
+    assert blind.shape == (45,)  # no base linear velocity, no height scan
     np.testing.assert_array_equal(blind, full[ANG_VEL.start : NUM_PROPRIO])
 
 

@@ -217,8 +217,7 @@ class FinetuneEnv(_Wrapper):
         return self._obs
 
     def reset(self) -> TensorDict:
-        self.env.reset()
-        self.remember()
+        super().reset()
         self._attack_next()  # the cached attacked observation was from before the respawn
         return self._obs
 

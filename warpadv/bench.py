@@ -116,13 +116,11 @@ def _rows(task, env, steps: int, iterations: int) -> dict:
     base = base_env(env)
     row = {"task": task.name, "num_envs": env.num_envs,
            "raw_physics": raw_physics_rate(base, steps), "env_step": env_step_rate(env, steps)}
-    base.reset()  # the replays start from standing robots, as the recording did
+    env.reset()  # the replays start from standing robots, as the recording did
     row["raw_physics_replay"] = raw_physics_rate(base, steps, _victim_actions(env, actions))
     row["env_step_replay"] = env_step_rate(env, steps, actions)
     row["train"] = train_rate(task, env, iterations)
-    stock = replace(task, ppo=replace(task.ppo, fast_update=False)) if hasattr(task.ppo, "fast_update") else None
-    if stock is not None:
-        row["train_stock_ppo"] = train_rate(stock, env, iterations)
+    row["train_stock_ppo"] = train_rate(replace(task, ppo=replace(task.ppo, fast_update=False)), env, iterations)
     return row
 
 
@@ -237,26 +235,25 @@ def _format_factor(row: dict) -> str:
             f"max contacts {row['max_contacts']}  rows {row['max_constraint_rows']}")
 
 
+def _markdown(title: str, columns: list[str], rows: list[list[str]]) -> str:
+    lines = [title, "| " + " | ".join(columns) + " |", "|---" * len(columns) + "|"]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
 def table(result: dict) -> str:
-    lines = [f"device: {result['device_name']}",
-             "| task | envs | raw physics (zero / replay) | env step (zero / replay) | train | train, stock PPO "
-             "| env/physics | train/env |", "|---|---|---|---|---|---|---|---|"]
-    for r in result["rows"]:
-        stock = f"{r['train_stock_ppo']:.0f}" if "train_stock_ppo" in r else "–"
-        lines.append(f"| {r['task']} | {r['num_envs']} | {r['raw_physics']:.0f} / {r['raw_physics_replay']:.0f} "
-                     f"| {r['env_step']:.0f} / {r['env_step_replay']:.0f} | {r['train']:.0f} | {stock} "
-                     f"| {r['env_over_physics']:.2f} | {r['train_over_env']:.2f} |")
-    return "\n".join(lines)
+    return _markdown(f"device: {result['device_name']}", [
+        "task", "envs", "raw physics (zero / replay)", "env step (zero / replay)", "train", "train, stock PPO",
+        "env/physics", "train/env"], [[
+            r["task"], str(r["num_envs"]), f"{r['raw_physics']:.0f} / {r['raw_physics_replay']:.0f}",
+            f"{r['env_step']:.0f} / {r['env_step_replay']:.0f}", f"{r['train']:.0f}", f"{r['train_stock_ppo']:.0f}",
+            f"{r['env_over_physics']:.2f}", f"{r['train_over_env']:.2f}"] for r in result["rows"]])
 
 
 def factor_table(result: dict) -> str:
-    lines = [f"device: {result['device_name']}, {result['num_envs']} envs, policy {result['policy']}",
-             "| variant | raw physics | rollout | falls / env-min | v_xy err | w_z err | stand [m] | feet / weight "
-             "| max contacts | max rows |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for r in result["rows"]:
-        lines.append(f"| {r['variant']} | {r['raw_physics']:.0f} | {r['rollout_rate']:.0f} | "
-                     f"{r['falls_per_env_minute']:.3f} | {r['lin_vel_error']:.3f} | {r['ang_vel_error']:.3f} | "
-                     f"{r['base_height']:.3f} | {r['feet_force_over_weight']:.2f} | {r['max_contacts']} | "
-                     f"{r['max_constraint_rows']} |")
-    return "\n".join(lines)
-
+    return _markdown(f"device: {result['device_name']}, {result['num_envs']} envs, policy {result['policy']}", [
+        "variant", "raw physics", "rollout", "falls / env-min", "v_xy err", "w_z err", "stand [m]", "feet / weight",
+        "max contacts", "max rows"], [[
+            r["variant"], f"{r['raw_physics']:.0f}", f"{r['rollout_rate']:.0f}", f"{r['falls_per_env_minute']:.3f}",
+            f"{r['lin_vel_error']:.3f}", f"{r['ang_vel_error']:.3f}", f"{r['base_height']:.3f}",
+            f"{r['feet_force_over_weight']:.2f}", str(r["max_contacts"]), str(r["max_constraint_rows"])]
+        for r in result["rows"]])

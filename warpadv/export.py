@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDict
 
 from .policy import load_frozen_policy
-from .train import load_checkpoint
+from .checkpoint import load_checkpoint
 
 
 def export_policy(checkpoint: str | Path, out_dir: str | Path, role: str = "victim") -> dict[str, str]:

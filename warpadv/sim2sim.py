@@ -32,7 +32,6 @@ from .terrain import PARKED_Z, TerrainCfg
 from .victim import VictimPolicy, check_victim, victim_env_cfg
 from .victim_spec import VictimSpec, actor_columns, column_scales
 
-BLIND_OBS = NUM_PROPRIO - 3  # the actor's input with ObsCfg.blind: no base linear velocity, no height scan
 SIM_TERRAINS = ("unseen", "flat")
 SimTerrain = Literal["unseen", "flat"]
 TERRAIN_GROUP = 2  # geom group of the ground and terrain: the height-scan rays see only these

@@ -11,11 +11,9 @@ import time
 from pathlib import Path
 
 import torch
-from .checkpoint import infos, load_checkpoint, require_checkpoint, restore_env_state, validate
+from .checkpoint import infos, load_checkpoint, restore_env_state, validate
 from .errors import UserError
 from .runner import Runner
-
-__all__ = ["load_checkpoint", "load_runner_state", "require_checkpoint", "resolve_device", "train"]
 
 
 def resolve_device(requested: str | None) -> str:
@@ -68,8 +66,8 @@ def _learn(runner: Runner, task, start: float) -> tuple[int, str | None]:
         reason = task.stop_reason(runner)
         if reason is None and task.time_limit_min is not None and time.time() - start >= 60 * task.time_limit_min:
             reason = f"--time-limit-min {task.time_limit_min} reached"
-        if _rank0_decides(reason, runner) is not None:
-            return done, reason or "rank 0 stopped training"
+        if (reason := _rank0_decides(reason, runner)) is not None:
+            return done, reason
     return done, None
 
 
