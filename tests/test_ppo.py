@@ -12,9 +12,10 @@ import torch
 from tensordict import TensorDict
 
 from rsl_rl.algorithms import PPO
+from rsl_rl.modules import EmpiricalNormalization
 
-from warpadv.learning.ppo import (GRAPH_WARMUP_STEPS, LR_MAX, LR_MIN, CaTPPO, FastPPO, adapt_learning_rate,
-                                  discounted_returns)
+from warpadv.learning.ppo import (GRAPH_WARMUP_STEPS, LR_MAX, LR_MIN, CaTPPO, FastPPO, InPlaceNormalization,
+                                  adapt_learning_rate, discounted_returns, update_in_place)
 from warpadv.tasks import PPOCfg
 
 
@@ -238,6 +239,24 @@ def test_cat_ppo_without_termination_gives_rsl_rls_returns_and_advantages(per_mi
         torch.testing.assert_close(getattr(cat.storage, column), getattr(stock.storage, column), rtol=0, atol=0)
     normalized = abs(stock.storage.advantages.mean().item()) < 1e-6
     assert normalized is not per_mini_batch  # rsl-rl normalized over the rollout unless it does it per minibatch
+
+
+def test_in_place_normalizer_is_rsl_rls_and_stops_at_until() -> None:
+    """Bit for bit rsl-rl's running statistics, batch after batch, freezing once `until` samples were seen (three
+    batches of 40 here: the third learns, the fourth does not), and `_std` keeps its storage throughout."""
+    stock, ours = EmpiricalNormalization(5, until=100), EmpiricalNormalization(5, until=100)
+    update_in_place(torch.nn.Sequential(ours))
+    assert type(ours) is InPlaceNormalization and type(stock) is EmpiricalNormalization
+    std = ours._std
+    g = torch.Generator().manual_seed(3)
+    for batch in range(4):
+        x = torch.randn(40, 5, generator=g) * (batch + 1) + batch
+        stock.update(x)
+        ours.update(x)
+        for name in ("_mean", "_var", "_std", "count"):
+            torch.testing.assert_close(getattr(ours, name), getattr(stock, name), rtol=0, atol=0)
+    assert ours.count == 120 and ours._std is std
+    assert ours.state_dict().keys() == stock.state_dict().keys()
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="the CUDA graph needs a GPU")

@@ -52,25 +52,26 @@ class MujocoEnv(Go2Env):
         if num_envs <= 0:
             raise UserError(f"num_envs must be positive, got {num_envs}: pass --num-envs N with N >= 1")
         wp.init()
-        # One tile (the MuJoCo terrain), no curriculum, and the kernels launched one by one (replay calls them).
-        one_tile = replace(cfg.terrain, num_levels=1, max_init_level=0,
-                           proportions=(1.0,) + (0.0,) * (len(TERRAIN_TYPES) - 1))
-        self.cfg = replace(cfg, terrain=one_tile, curriculum=False, graph_capture=False)
-        self.num_envs, self.device, self.wp_device, self.seed = num_envs, "cpu", wp.get_device("cpu"), seed
-        torch.manual_seed(seed)
-        self.rng = np.random.default_rng(seed)
-        self.step_dt = cfg.sim_dt * cfg.decimation
-        self.max_episode_length = int(round(cfg.terminations.episode_s / self.step_dt))
-        self.num_actions, self.attack, self.common_step_counter = 12, None, 0
-        model = mujoco_model(boxes, terrain=terrain, seed=seed)
-        self.robots = [MujocoGo2(self.cfg, model=model) for _ in range(num_envs)]
-        self.sensed = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in SENSED_BODIES])
-        self.com_b = model.body_ipos[self.robots[0].base].copy()
-        self._newton_shaped_arrays(float(self.robots[0].ground_height(np.zeros((1, 2)))[0]))
-        self._build_buffers()
-        self.solver_load = _NoSolverLoad()
-        self.physics_graph, self.post_reset_graph = self._launch_physics, self._launch_post_reset
-        self.reset()
+        with wp.ScopedDevice("cpu"):  # Warp's default device is cuda:0 wherever a GPU is seen
+            # One tile (the MuJoCo terrain), no curriculum, and the kernels launched one by one (replay calls them).
+            one_tile = replace(cfg.terrain, num_levels=1, max_init_level=0,
+                               proportions=(1.0,) + (0.0,) * (len(TERRAIN_TYPES) - 1))
+            self.cfg = replace(cfg, terrain=one_tile, curriculum=False, graph_capture=False)
+            self.num_envs, self.device, self.wp_device, self.seed = num_envs, "cpu", wp.get_device("cpu"), seed
+            torch.manual_seed(seed)
+            self.rng = np.random.default_rng(seed)
+            self.step_dt = cfg.sim_dt * cfg.decimation
+            self.max_episode_length = int(round(cfg.terminations.episode_s / self.step_dt))
+            self.num_actions, self.attack, self.common_step_counter = 12, None, 0
+            model = mujoco_model(boxes, terrain=terrain, seed=seed)
+            self.robots = [MujocoGo2(self.cfg, model=model) for _ in range(num_envs)]
+            self.sensed = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in SENSED_BODIES])
+            self.com_b = model.body_ipos[self.robots[0].base].copy()
+            self._newton_shaped_arrays(float(self.robots[0].ground_height(np.zeros((1, 2)))[0]))
+            self._build_buffers()
+            self.solver_load = _NoSolverLoad()
+            self.physics_graph, self.post_reset_graph = self._launch_physics, self._launch_post_reset
+            self.reset()
 
     def _newton_shaped_arrays(self, ground_z: float) -> None:
         """The Newton state, control, gains, contact sensor and terrain tile that Go2Env._build_buffers views."""

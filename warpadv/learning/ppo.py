@@ -89,6 +89,7 @@ class FastPPO(PPO):
         self.use_cuda_graph = allowed(cuda_graph, "no CUDA graph", {
             "the device is not cuda": not on_cuda, "training is multi-GPU": self.is_multi_gpu,
             "mixed precision is on": self.use_mixed_precision})
+        update_in_place(self.actor, self.critic, *([self.rnd] if self.rnd else []))
         self._lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)
         self._optimizer_lr = self._lr.float()
         self._use_device_steps()
@@ -145,7 +146,9 @@ class FastPPO(PPO):
                 self._gather(columns, batch_idx)
                 losses = self._graphed_step() if self.use_cuda_graph else self._minibatch_step(self._batch)
                 loss_sums = losses.clone() if loss_sums is None else loss_sums.add_(losses)
-        self._update_normalizers(st.observations.flatten(0, 1))
+        obs = st.observations.flatten(0, 1)
+        for model in (self.actor, self.critic, *([self.rnd] if self.rnd else [])):
+            model.update_normalization(obs)
         num_updates = self.num_learning_epochs * self.num_mini_batches
         st.clear()
         return torch.cat([loss_sums.double() / num_updates, self._lr.view(1)])
@@ -239,20 +242,6 @@ class FastPPO(PPO):
             torch.distributed.broadcast(self._lr, src=0)
         self._optimizer_lr.copy_(self._lr)
 
-    def _update_normalizers(self, obs: TensorDict) -> None:
-        """rsl-rl's normalizer update, but `_std` keeps its storage: EmpiricalNormalization rebinds it to
-        a new tensor, and a captured graph would go on reading the old one."""
-        modules = chain(self.actor.modules(), self.critic.modules(), self.rnd.modules() if self.rnd else ())
-        normalizers = [(m, m._std) for m in modules if isinstance(m, EmpiricalNormalization)]
-        self.actor.update_normalization(obs)
-        self.critic.update_normalization(obs)
-        if self.rnd:
-            self.rnd.update_normalization(obs)
-        for module, std in normalizers:
-            if module._std is not std:
-                std.copy_(module._std)
-                module._std = std
-
     def save(self) -> dict:
         saved = super().save()
         if self.fast_update:
@@ -270,6 +259,42 @@ class FastPPO(PPO):
             self._set_lr()
             self._reset_graph()  # the optimizer's state tensors are new
         return load_iteration
+
+class InPlaceNormalization(EmpiricalNormalization):
+    """rsl-rl's running mean and variance, the same arithmetic with no host sync and in place: rsl-rl reads
+    `count >= until` on the host and rebinds `_std`, where a captured graph would go on reading the old one."""
+
+    @torch.jit.unused
+    def update(self, x: torch.Tensor) -> None:
+        if not self.training:
+            return
+        count_x = torch.full_like(self.count, x.shape[0])
+        var_x = torch.var(x, dim=0, unbiased=False, keepdim=True)
+        mean_x = torch.mean(x, dim=0, keepdim=True)
+        if torch.distributed.is_initialized():  # rsl-rl's: the global mean, then the variances around it
+            local_mean_x = mean_x
+            torch.distributed.all_reduce(count_x)
+            mean_sum_x = mean_x * x.shape[0]
+            torch.distributed.all_reduce(mean_sum_x)
+            mean_x = mean_sum_x / count_x
+            var_sum_x = x.shape[0] * (var_x + (local_mean_x - mean_x).square())
+            torch.distributed.all_reduce(var_sum_x)
+            var_x = var_sum_x / count_x
+        if self.until is not None:
+            count_x = count_x * (self.count < self.until)  # past `until` the batch counts for nothing
+        self.count.add_(count_x)
+        rate = count_x / self.count.clamp(min=1)
+        delta_mean = mean_x - self._mean
+        self._mean.add_(rate * delta_mean)
+        self._var.add_(rate * (var_x - self._var + delta_mean * (mean_x - self._mean)))
+        torch.sqrt(self._var, out=self._std)
+
+
+def update_in_place(*models: nn.Module) -> None:
+    """Give every rsl-rl normalizer in `models` the in-place update (state dicts are unchanged)."""
+    for module in chain.from_iterable(m.modules() for m in models):
+        if type(module) is EmpiricalNormalization:
+            module.__class__ = InPlaceNormalization
 
 
 class CaTPPO(FastPPO):

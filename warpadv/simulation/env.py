@@ -112,8 +112,7 @@ class Go2Env(VecEnv):
         shape_label = self.model.shape_label
         box_ids = [i for i, s in enumerate(shape_label) if "terrain_box_" in s]
         self.box_shape = wp.array(np.array(box_ids, dtype=np.int32).reshape(n, k), dtype=int)
-        self.robot_shape = np.array([s for s in range(self.model.shape_count)
-                                     if self.model.shape_body.numpy()[s] >= 0], dtype=np.int64)
+        self.robot_shape = np.flatnonzero(self.model.shape_body.numpy() >= 0).astype(np.int64)
 
         sv = cfg.solver
         self.solver = newton.solvers.SolverMuJoCo(
