@@ -7,6 +7,7 @@ from __future__ import annotations
 import torch
 
 from ..errors import UserError
+from ..policies.frozen import zero_where_done
 
 MEMORY_HELP = "pass --memory none, gru or history:K with an integer K >= 2"
 GRU_CFG = {"rnn_type": "gru", "rnn_hidden_dim": 256, "rnn_num_layers": 1}
@@ -39,14 +40,10 @@ def check_memory(meta: dict, path, what: str, memory: str) -> None:
 
 
 def reset_hidden(model, dones: torch.Tensor) -> None:
-    """Zero a frozen recurrent model's hidden state in the envs that ended, as rsl-rl's PPO does for
-    its learner after each step, but by a mask instead of boolean indexing (which syncs on cuda)."""
-    h = model.rnn.hidden_state
-    if h is None:  # no step taken yet: the first forward starts from zeros
-        return
-    keep = (dones == 0).view(1, -1, 1)
-    model.rnn.hidden_state = (tuple(torch.where(keep, x, 0.0) for x in h) if isinstance(h, tuple)
-                              else torch.where(keep, h, 0.0))
+    """Zero a frozen recurrent model's hidden state in the envs that ended, as rsl-rl's PPO does for its learner
+    after each step (no step taken yet: the first forward starts from zeros)."""
+    if model.rnn.hidden_state is not None:
+        model.rnn.hidden_state = zero_where_done(model.rnn.hidden_state, dones)
 
 
 class ObservationHistory:

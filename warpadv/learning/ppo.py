@@ -6,7 +6,8 @@ on the device and are read once per update, together with the learning rate. The
 device tensor, and a float32 copy of it is the lr of a fused Adam (capturable on cuda). On cuda the
 minibatch step (forward, backward, gradient clipping, both optimizer steps) is one CUDA graph that
 reads static buffers, which each minibatch's indices gather into; it holds PPO's settings as constants,
-so a setting changed between updates has it captured anew. Checkpoints keep rsl-rl's format. Where the
+so a setting changed between updates has it captured anew. rsl-rl's observation normalizers and RNNs
+get twins with the same arithmetic and no host sync (every step, in the rollout too). Checkpoints keep rsl-rl's format. Where the
 fast update or the graph cannot run, FastPPO says so in one line, at construction.
 
 CaTPPO: rsl-rl-lib's RolloutStorage keeps dones as bytes, so a fractional termination probability
@@ -22,9 +23,11 @@ from itertools import chain
 import torch
 import torch.nn as nn
 from rsl_rl.algorithms import PPO
-from rsl_rl.modules import EmpiricalNormalization
+from rsl_rl.modules import RNN, EmpiricalNormalization
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
+
+from ..policies.frozen import zero_where_done
 
 LR_MIN, LR_MAX = 1e-5, 1e-2  # rsl-rl's clamps of the adaptive learning rate
 GRAPH_WARMUP_STEPS = 3  # eager minibatches (cuBLAS, autograd, optimizer state) before the graph is captured
@@ -75,6 +78,7 @@ class FastPPO(PPO):
 
     def __init__(self, *args, fast_update: bool = True, cuda_graph: bool = False, tf32: bool = False, **kwargs):
         super().__init__(*args, **kwargs)
+        without_host_syncs(self.actor, self.critic, *([self.rnd] if self.rnd else []))
         on_cuda = torch.device(self.device).type == "cuda"
         # The minibatch gather below is flat (feedforward), has no symmetry augmentation, and steps a fused Adam.
         self.fast_update = allowed(fast_update, "rsl-rl-lib's own update", {
@@ -89,7 +93,6 @@ class FastPPO(PPO):
         self.use_cuda_graph = allowed(cuda_graph, "no CUDA graph", {
             "the device is not cuda": not on_cuda, "training is multi-GPU": self.is_multi_gpu,
             "mixed precision is on": self.use_mixed_precision})
-        update_in_place(self.actor, self.critic, *([self.rnd] if self.rnd else []))
         self._lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)
         self._optimizer_lr = self._lr.float()
         self._use_device_steps()
@@ -290,11 +293,23 @@ class InPlaceNormalization(EmpiricalNormalization):
         torch.sqrt(self._var, out=self._std)
 
 
-def update_in_place(*models: nn.Module) -> None:
-    """Give every rsl-rl normalizer in `models` the in-place update (state dicts are unchanged)."""
+class MaskedResetRNN(RNN):
+    """rsl-rl's RNN, whose reset of the envs that ended zeroes them by a mask (rsl-rl's boolean indexing syncs on
+    cuda, once per step and model)."""
+
+    def reset(self, dones: torch.Tensor | None = None, hidden_state=None) -> None:
+        if dones is None or hidden_state is not None or self.hidden_state is None:
+            return super().reset(dones, hidden_state)
+        self.hidden_state = zero_where_done(self.hidden_state, dones)
+
+
+SYNC_FREE = {EmpiricalNormalization: InPlaceNormalization, RNN: MaskedResetRNN}
+
+
+def without_host_syncs(*models: nn.Module) -> None:
+    """Give rsl-rl's normalizers and RNNs in `models` their sync-free twins above (the state dicts are the same)."""
     for module in chain.from_iterable(m.modules() for m in models):
-        if type(module) is EmpiricalNormalization:
-            module.__class__ = InPlaceNormalization
+        module.__class__ = SYNC_FREE.get(type(module), type(module))
 
 
 class CaTPPO(FastPPO):
