@@ -7,7 +7,8 @@
 #   1. carry .devkit/kit.tar.part00 and .devkit/ppo_whl: move the part to /tmp/kit, pip install ppo_whl into
 #      /tmp/ppo_site, run benchmarks/ppo_update_bench.py (needs no kit: a GPU number even if the machine goes)
 #   2.. the next parts;  the last part + install-kit.sh, then `checks cache pack`;  then `sbs pack`;
-#   7 and on. `paper pack` (each call resumes the last one's chunks; commit what comes back before the next call:
+#   7 and on. `paper pack`, the first with DEADLINE_S=270 (a machine taken back mid-call returns nothing, so the
+#      first checkpoint comes back early); each call resumes the last one's chunks; commit what comes back first:
 #   `cat campaign.tar.part* | tar -x` in the repo root, then `python scripts/paper.py tidy --root ROOT`)
 # Every stage fits the call's deadline (DEADLINE_S, default 560 s of the 600 a call may run), and `pack` runs on
 # exit, so a call cut short by its own timeouts still returns what it has. Logs gather in /tmp/gpu/logs.

@@ -3,8 +3,10 @@ FastPPO: one sync-free update gives rsl-rl-lib's parameters, optimizer state and
 
 from __future__ import annotations
 
+import importlib.util
 import io
 from itertools import chain
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -477,3 +479,13 @@ def test_no_fast_update_flag_gives_rsl_rls_update() -> None:
     assert _rollout_and_update(kept) == _rollout_and_update(stock)
     for a, b in zip(kept.actor.state_dict().values(), stock.actor.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_the_update_bench_loads_ppo_py_alone() -> None:
+    """benchmarks/ppo_update_bench.py times FastPPO on a machine with torch and rsl-rl but no Warp: it loads
+    warpadv/learning/ppo.py by path, which then must import nothing of warpadv."""
+    path = Path(__file__).resolve().parents[1] / "warpadv" / "learning" / "ppo.py"
+    spec = importlib.util.spec_from_file_location("ppo_alone", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert issubclass(module.FastPPO, PPO)

@@ -14,7 +14,7 @@ MAY_IMPORT = {
     "kernels": set(),
     "simulation": {"errors", "kernels"},
     "policies": {"errors", "kernels", "simulation"},
-    "attacks": {"errors", "kernels", "simulation", "policies"},
+    "attacks": {"errors", "kernels", "simulation", "policies", "learning"},
     "learning": {"errors", "policies"},
     "tasks": {"errors", "kernels", "simulation", "policies", "attacks", "learning"},
     "evaluation": {"errors", "kernels", "simulation", "policies", "attacks", "learning", "tasks"},

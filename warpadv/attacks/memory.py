@@ -7,7 +7,7 @@ from __future__ import annotations
 import torch
 
 from ..errors import UserError
-from ..policies.frozen import zero_where_done
+from ..learning.ppo import zero_where_done
 
 MEMORY_HELP = "pass --memory none, gru or history:K with an integer K >= 2"
 GRU_CFG = {"rnn_type": "gru", "rnn_hidden_dim": 256, "rnn_num_layers": 1}

@@ -26,8 +26,7 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.modules import RNN, EmpiricalNormalization
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
-
-from ..policies.frozen import zero_where_done
+# No warpadv imports: benchmarks/ppo_update_bench.py loads this file alone, where no Warp is installed.
 
 LR_MIN, LR_MAX = 1e-5, 1e-2  # rsl-rl's clamps of the adaptive learning rate
 GRAPH_WARMUP_STEPS = 3  # eager minibatches (cuBLAS, autograd, optimizer state) before the graph is captured
@@ -202,7 +201,10 @@ class FastPPO(PPO):
             advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
         with torch.amp.autocast(device_type=torch.device(self.device).type, enabled=self.use_mixed_precision,
                                 dtype=torch.bfloat16):
-            self.actor(batch.observations, stochastic_output=True)
+            # rsl-rl's forward(stochastic_output=True) also samples actions the update never reads, and torch.normal's
+            # check of the scale syncs (a CUDA graph cannot capture it): the distribution alone gives the losses.
+            actor = self.actor
+            actor.distribution.update(actor.mlp(actor.get_latent(batch.observations)))
             actions_log_prob = self.actor.get_output_log_prob(batch.actions)
             values = self.critic(batch.observations)
             entropy = self.actor.output_entropy.mean()
@@ -291,6 +293,14 @@ class InPlaceNormalization(EmpiricalNormalization):
         self._mean.add_(rate * delta_mean)
         self._var.add_(rate * (var_x - self._var + delta_mean * (mean_x - self._mean)))
         torch.sqrt(self._var, out=self._std)
+
+
+def zero_where_done(hidden: torch.Tensor | tuple[torch.Tensor, ...], dones: torch.Tensor):
+    """A recurrent hidden state (a GRU's tensor or an LSTM's pair, layers x envs x features) zeroed in the envs
+    that ended, by a mask: rsl-rl's boolean indexing asks the host for the count, a sync on cuda every step."""
+    keep = (dones == 0).view(1, -1, 1)
+    return (tuple(torch.where(keep, x, 0.0) for x in hidden) if isinstance(hidden, tuple)
+            else torch.where(keep, hidden, 0.0))
 
 
 class MaskedResetRNN(RNN):

@@ -19,14 +19,6 @@ HOW_TO_MAKE = {
 }
 
 
-def zero_where_done(hidden: torch.Tensor | tuple[torch.Tensor, ...], dones: torch.Tensor):
-    """A recurrent hidden state (a GRU's tensor or an LSTM's pair, layers x envs x features) zeroed in the envs
-    that ended, by a mask: rsl-rl's boolean indexing asks the host for the count, a sync on cuda every step."""
-    keep = (dones == 0).view(1, -1, 1)
-    return (tuple(torch.where(keep, x, 0.0) for x in hidden) if isinstance(hidden, tuple)
-            else torch.where(keep, hidden, 0.0))
-
-
 def resolve_policy_path(path: str | None, role: str) -> Path:
     """The given checkpoint, or the shipped one for `role`; a one-line error when neither exists."""
     if path is not None:
