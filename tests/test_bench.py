@@ -11,9 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from warpadv.evaluation.bench import FACTORS, raw_physics_rate, record_actions
+from warpadv.evaluation import bench
+from warpadv.evaluation.bench import FACTORS, graph_tf32_rate, raw_physics_rate, record_actions
 from warpadv.simulation.config import EnvCfg, SolverCfg
 from warpadv.simulation.env import Go2Env
+from warpadv.tasks import LocomotionTask
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -71,3 +73,18 @@ def test_unknown_factor_fails_in_one_line() -> None:
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode != 0
     assert r.stderr.strip().splitlines()[-1].startswith("error: unknown factor variant warp_speed")
+
+
+def test_a_failed_capture_leaves_a_line_and_the_precision(monkeypatch) -> None:
+    """The graph + TF32 row reports what stopped it, instead of taking the later rows down, and sets TF32 back."""
+    before = torch.backends.cuda.matmul.fp32_precision
+
+    def capture_fails(task, env, iterations):
+        assert task.ppo.cuda_graph and task.ppo.tf32
+        torch.backends.cuda.matmul.fp32_precision = "tf32"
+        raise RuntimeError("CUDA error: operation not permitted when stream is capturing\nmore")
+
+    monkeypatch.setattr(bench, "train_rate", capture_fails)
+    assert graph_tf32_rate(LocomotionTask(), None, 1) == (
+        "failed: CUDA error: operation not permitted when stream is capturing")
+    assert torch.backends.cuda.matmul.fp32_precision == before

@@ -121,7 +121,21 @@ def _rows(task, env, steps: int, iterations: int) -> dict:
     row["env_step_replay"] = env_step_rate(env, steps, actions)
     row["train"] = train_rate(task, env, iterations)
     row["train_stock_ppo"] = train_rate(replace(task, ppo=replace(task.ppo, fast_update=False)), env, iterations)
+    if torch.device(env.device).type == "cuda":
+        row["train_graph_tf32"] = graph_tf32_rate(task, env, iterations)
     return row
+
+
+def graph_tf32_rate(task, env, iterations: int) -> float | str:
+    """train_rate with FastPPO's captured update and TF32 matmuls (both off by default), or the error that stopped
+    it, so that a failed capture leaves the other rows. TF32 is process-wide: it is set back after."""
+    precision = torch.backends.cuda.matmul.fp32_precision
+    try:
+        return train_rate(replace(task, ppo=replace(task.ppo, cuda_graph=True, tf32=True)), env, iterations)
+    except RuntimeError as error:  # torch.AcceleratorError is one
+        return f"failed: {str(error).splitlines()[0]}"
+    finally:
+        torch.backends.cuda.matmul.fp32_precision = precision
 
 
 def _victim_actions(env, actions: torch.Tensor) -> torch.Tensor | None:
@@ -154,6 +168,8 @@ def run(device: str, num_envs: list[int], steps: int, iterations: int) -> dict:
     for row in rows:
         row["env_over_physics"] = row["env_step_replay"] / row["raw_physics_replay"]
         row["train_over_env"] = row["train"] / row["env_step_replay"]
+        if isinstance(row.get("train_graph_tf32"), float):
+            row["train_graph_tf32_over_env"] = row["train_graph_tf32"] / row["env_step_replay"]
     return {**_device_info(device), "steps": steps, "iterations": iterations, "rows": rows}
 
 
@@ -241,12 +257,14 @@ def _markdown(title: str, columns: list[str], rows: list[list[str]]) -> str:
 
 
 def table(result: dict) -> str:
+    graph = [r.get("train_graph_tf32", "-") for r in result["rows"]]  # cuda only
     return _markdown(f"device: {result['device_name']}", [
         "task", "envs", "raw physics (zero / replay)", "env step (zero / replay)", "train", "train, stock PPO",
-        "env/physics", "train/env"], [[
+        "train, graph + TF32", "env/physics", "train/env"], [[
             r["task"], str(r["num_envs"]), f"{r['raw_physics']:.0f} / {r['raw_physics_replay']:.0f}",
             f"{r['env_step']:.0f} / {r['env_step_replay']:.0f}", f"{r['train']:.0f}", f"{r['train_stock_ppo']:.0f}",
-            f"{r['env_over_physics']:.2f}", f"{r['train_over_env']:.2f}"] for r in result["rows"]])
+            f"{g:.0f}" if isinstance(g, float) else g, f"{r['env_over_physics']:.2f}", f"{r['train_over_env']:.2f}"]
+        for r, g in zip(result["rows"], graph)])
 
 
 def factor_table(result: dict) -> str:
