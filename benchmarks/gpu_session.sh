@@ -7,8 +7,8 @@
 #   1. carry .devkit/kit.tar.part00 and .devkit/ppo_whl: move the part to /tmp/kit, pip install ppo_whl into
 #      /tmp/ppo_site, run benchmarks/ppo_update_bench.py (needs no kit: a GPU number even if the machine goes)
 #   2.. the next parts;  the last part + install-kit.sh, then `checks cache pack`;  then `sbs pack`;
-#   7 and on. `paper pack`, the first with DEADLINE_S=270 (a machine taken back mid-call returns nothing, so the
-#      first checkpoint comes back early); each call resumes the last one's chunks; commit what comes back first:
+#   7 and on. `paper pack` (a machine's first one stops at FIRST_PAPER_S=270 s, since a machine taken back mid-call
+#      returns nothing); each call resumes the last one's chunks; commit what comes back before the next call:
 #   `cat campaign.tar.part* | tar -x` in the repo root, then `python scripts/paper.py tidy --root ROOT`)
 # Every stage fits the call's deadline (DEADLINE_S, default 560 s of the 600 a call may run), and `pack` runs on
 # exit, so a call cut short by its own timeouts still returns what it has. Logs gather in /tmp/gpu/logs.
@@ -91,6 +91,9 @@ PY
     ;;
   paper)
     [ -z "${ROWS:-}" ] && [ -s "$W/stage1_rows" ] && ROWS=$(cat "$W/stage1_rows")
+    # A machine taken back mid-call returns nothing: its first paper call is short, so a checkpoint comes back early.
+    [ -e "$W/paper_called" ] || END=$(( SECONDS + ${FIRST_PAPER_S:-270} < END ? SECONDS + ${FIRST_PAPER_S:-270} : END ))
+    touch "$W/paper_called"
     minutes=${PAPER_MIN:-$(python3 -c "print(max(($(left) - 150) / 60, 0.5))")}  # startup and one chunk's slack
     for r in ${ROWS:-table5:baseline:1}; do
       IFS=: read -r table row seed root <<< "$r"; root=${root:-$ROOT}
