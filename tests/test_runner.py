@@ -50,6 +50,35 @@ def test_deferred_logger_matches_the_stock_logger(rnd: bool) -> None:
     assert len(deferred.ep_extras) == len(stock.ep_extras) == 15
 
 
+class _Scalars:
+    """A writer that keeps what add_scalar was given."""
+
+    def __init__(self):
+        self.scalars: dict[str, float] = {}
+
+    def add_scalar(self, key, value, step) -> None:
+        self.scalars[key] = float(value)
+
+
+def test_deferred_log_writes_the_stock_logs_extras() -> None:
+    """Scalars, 0-d and 1-d tensors, ints and bools, keys missing from some steps: the same means, bit for bit."""
+    n = 4
+    stock, deferred = _logger(Logger, n, False), _logger(DeferredLogger, n, False)
+    g = torch.Generator().manual_seed(5)
+    for step in range(6):
+        extras = {"log": {"/a": torch.rand((), generator=g), "/b": torch.rand(3, generator=g),
+                          "/count": torch.tensor(step), "/flag": torch.tensor(step % 2 == 0), "len": 0.1 * step,
+                          **({"/sometimes": torch.rand((), generator=g)} if step % 3 else {})}}
+        for logger in (stock, deferred):
+            logger.process_env_step(torch.zeros(n), torch.zeros(n), copy.deepcopy(extras))
+    for logger in (stock, deferred):
+        logger.writer = _Scalars()
+        logger.log(it=0, start_it=0, total_it=1, collect_time=1.0, learn_time=1.0, loss_dict={}, learning_rate=1e-3,
+                   action_std=torch.ones(2), rnd_weight=None)
+    assert deferred.writer.scalars == stock.writer.scalars
+    assert {"/a", "/b", "/count", "/flag", "/sometimes", "Episode/len"} <= stock.writer.scalars.keys()
+
+
 class _StandInEnv(VecEnv):
     """The few attributes that the runner and warpadv/learning/env_state.py read, without a simulator."""
 

@@ -2,7 +2,8 @@
 
 The stock Logger gathers finished episodes with `nonzero()` and `.cpu()` each step, which stops the
 CPU from queueing the next step while the GPU still runs this one. DeferredLogger keeps each step's
-done mask and running sums on the device and gathers them once per iteration, just before logging.
+done mask and running sums on the device and gathers them once per iteration, just before logging,
+together with the episode extras, which the stock log concatenates step by step.
 Runner.save writes rsl-rl's checkpoint with warpadv's training state in its `infos` (policies/checkpoint.py).
 """
 
@@ -61,8 +62,22 @@ class DeferredLogger(Logger):
             buf.extend(row.tolist())
         self._steps.clear()
 
+    def gather_extras(self) -> None:
+        """Each key's values of the iteration's steps in one host tensor. rsl-rl's log concatenates them step by
+        step on the device (a copy and a cat per key and step: some 1,400 launches an iteration for 27 keys and 24
+        steps) and then reads each mean; from one host tensor per key it takes the same means with a few."""
+        if not self.ep_extras:
+            return
+        keys = list(dict.fromkeys(k for ep in self.ep_extras for k in ep))
+        per_key = [torch.cat([torch.as_tensor(ep[k], device=self.device).reshape(-1)
+                              for ep in self.ep_extras if k in ep]) for k in keys]
+        flat = torch.cat(per_key).cpu()  # the one host copy (a sync, as the update's has just been)
+        values = flat.split([len(v) for v in per_key])  # back to each key's dtype: rsl-rl promotes as it did
+        self.ep_extras = [{k: v.to(per.dtype) for k, v, per in zip(keys, values, per_key)}]
+
     def log(self, *args, **kwargs) -> None:
         self.flush()
+        self.gather_extras()
         super().log(*args, **kwargs)
 
     def init_logging_writer(self) -> None:
