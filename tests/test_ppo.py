@@ -14,10 +14,9 @@ import torch
 from tensordict import TensorDict
 
 from rsl_rl.algorithms import PPO
-from rsl_rl.modules import RNN, EmpiricalNormalization
 
-from warpadv.learning.ppo import (GRAPH_WARMUP_STEPS, LR_MAX, LR_MIN, CaTPPO, FastPPO, InPlaceNormalization,
-                                  MaskedResetRNN, adapt_learning_rate, discounted_returns, without_host_syncs)
+from warpadv.learning.ppo import (GRAPH_WARMUP_STEPS, LR_MAX, LR_MIN, CaTPPO, FastPPO, adapt_learning_rate,
+                                  discounted_returns)
 from warpadv.tasks import PPOCfg
 
 
@@ -243,44 +242,6 @@ def test_cat_ppo_without_termination_gives_rsl_rls_returns_and_advantages(per_mi
     assert normalized is not per_mini_batch  # rsl-rl normalized over the rollout unless it does it per minibatch
 
 
-def test_in_place_normalizer_is_rsl_rls_and_stops_at_until() -> None:
-    """Bit for bit rsl-rl's running statistics, batch after batch, freezing once `until` samples were seen (three
-    batches of 40 here: the third learns, the fourth does not), and `_std` keeps its storage throughout."""
-    stock, ours = EmpiricalNormalization(5, until=100), EmpiricalNormalization(5, until=100)
-    without_host_syncs(torch.nn.Sequential(ours))
-    assert type(ours) is InPlaceNormalization and type(stock) is EmpiricalNormalization
-    std = ours._std
-    g = torch.Generator().manual_seed(3)
-    for batch in range(4):
-        x = torch.randn(40, 5, generator=g) * (batch + 1) + batch
-        stock.update(x)
-        ours.update(x)
-        for name in ("_mean", "_var", "_std", "count"):
-            torch.testing.assert_close(getattr(ours, name), getattr(stock, name), rtol=0, atol=0)
-    assert ours.count == 120 and ours._std is std
-    assert ours.state_dict().keys() == stock.state_dict().keys()
-
-
-@pytest.mark.parametrize("kind", ["gru", "lstm"])
-def test_masked_reset_rnn_zeroes_the_ended_envs_as_rsl_rl_does(kind: str) -> None:
-    stock, ours = RNN(3, hidden_dim=4, num_layers=2, type=kind), RNN(3, hidden_dim=4, num_layers=2, type=kind)
-    ours.load_state_dict(stock.state_dict())
-    without_host_syncs(ours)
-    assert type(ours) is MaskedResetRNN
-    g = torch.Generator().manual_seed(4)
-    for step in range(3):
-        x, dones = torch.randn(6, 3, generator=g), (torch.rand(6, generator=g) < 0.5).float()
-        for rnn in (stock, ours):
-            rnn(x)
-            rnn.reset(dones)
-        states = [(s,) if kind == "gru" else s for s in (stock.hidden_state, ours.hidden_state)]
-        for a, b in zip(*states):
-            torch.testing.assert_close(b, a, rtol=0, atol=0)
-            assert b[:, dones == 1].abs().sum() == 0 and b[:, dones == 0].abs().sum() > 0
-    ours.reset()
-    assert ours.hidden_state is None
-
-
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="the CUDA graph needs a GPU")
 def test_cuda_graph_update_matches_eager_and_rsl_rl() -> None:
     """Three eager minibatches, then the captured graph; twice, so the second update only replays. The second
@@ -479,6 +440,17 @@ def test_no_fast_update_flag_gives_rsl_rls_update() -> None:
     assert _rollout_and_update(kept) == _rollout_and_update(stock)
     for a, b in zip(kept.actor.state_dict().values(), stock.actor.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_the_fast_update_leaves_the_random_stream_where_rsl_rls_does() -> None:
+    """FastPPO does not sample the actions rsl-rl's update draws and discards, but it draws as many numbers: the
+    next rollout's action noise (and the next permutation) stays rsl-rl's."""
+    fast, stock = _algorithm("PPO", rnd=True), _algorithm("PPO", fast_update=False, rnd=True)
+    states = []
+    for alg in (fast, stock):
+        _rollout_and_update(alg)
+        states.append(torch.get_rng_state())
+    assert torch.equal(*states)
 
 
 def test_the_update_bench_loads_ppo_py_alone() -> None:

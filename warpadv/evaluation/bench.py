@@ -133,7 +133,7 @@ def graph_tf32_rate(task, env, iterations: int) -> float | str:
     try:
         return train_rate(replace(task, ppo=replace(task.ppo, cuda_graph=True, tf32=True)), env, iterations)
     except RuntimeError as error:  # torch.AcceleratorError is one
-        return f"failed: {str(error).splitlines()[0]}"
+        return f"failed: {(str(error).splitlines() or [type(error).__name__])[0]}"
     finally:
         torch.backends.cuda.matmul.fp32_precision = precision
 

@@ -202,9 +202,11 @@ class FastPPO(PPO):
         with torch.amp.autocast(device_type=torch.device(self.device).type, enabled=self.use_mixed_precision,
                                 dtype=torch.bfloat16):
             # rsl-rl's forward(stochastic_output=True) also samples actions the update never reads, and torch.normal's
-            # check of the scale syncs (a CUDA graph cannot capture it): the distribution alone gives the losses.
+            # check of the scale syncs (a CUDA graph cannot capture it): the distribution alone gives the losses, and
+            # the sample's draws alone keep the random stream rsl-rl's.
             actor = self.actor
             actor.distribution.update(actor.mlp(actor.get_latent(batch.observations)))
+            torch.randn_like(actor.distribution.mean)
             actions_log_prob = self.actor.get_output_log_prob(batch.actions)
             values = self.critic(batch.observations)
             entropy = self.actor.output_entropy.mean()
@@ -285,13 +287,18 @@ class InPlaceNormalization(EmpiricalNormalization):
             var_sum_x = x.shape[0] * (var_x + (local_mean_x - mean_x).square())
             torch.distributed.all_reduce(var_sum_x)
             var_x = var_sum_x / count_x
-        if self.until is not None:
-            count_x = count_x * (self.count < self.until)  # past `until` the batch counts for nothing
-        self.count.add_(count_x)
-        rate = count_x / self.count.clamp(min=1)
+        count = self.count + count_x
+        rate = count_x / count
         delta_mean = mean_x - self._mean
-        self._mean.add_(rate * delta_mean)
-        self._var.add_(rate * (var_x - self._var + delta_mean * (mean_x - self._mean)))
+        mean = self._mean + rate * delta_mean
+        var = self._var + rate * (var_x - self._var + delta_mean * (mean_x - mean))
+        if self.until is not None:  # past `until` the statistics stay, whatever the batch holds (a NaN too)
+            learn = self.count < self.until
+            count, mean, var = (torch.where(learn, new, old) for new, old in
+                                ((count, self.count), (mean, self._mean), (var, self._var)))
+        self.count.copy_(count)
+        self._mean.copy_(mean)
+        self._var.copy_(var)
         torch.sqrt(self._var, out=self._std)
 
 

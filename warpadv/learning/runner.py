@@ -63,17 +63,15 @@ class DeferredLogger(Logger):
         self._steps.clear()
 
     def gather_extras(self) -> None:
-        """Each key's values of the iteration's steps in one host tensor. rsl-rl's log concatenates them step by
-        step on the device (a copy and a cat per key and step: some 1,400 launches an iteration for 27 keys and 24
-        steps) and then reads each mean; from one host tensor per key it takes the same means with a few."""
+        """Each key's values of the iteration's steps as one tensor. rsl-rl's log concatenates them step by step (a
+        copy and a cat per key and step: some 1,400 launches an iteration for 27 keys and 24 steps), then takes
+        each key's mean; from one tensor per key it takes the same means."""
         if not self.ep_extras:
             return
         keys = list(dict.fromkeys(k for ep in self.ep_extras for k in ep))
-        per_key = [torch.cat([torch.as_tensor(ep[k], device=self.device).reshape(-1)
-                              for ep in self.ep_extras if k in ep]) for k in keys]
-        flat = torch.cat(per_key).cpu()  # the one host copy (a sync, as the update's has just been)
-        values = flat.split([len(v) for v in per_key])  # back to each key's dtype: rsl-rl promotes as it did
-        self.ep_extras = [{k: v.to(per.dtype) for k, v, per in zip(keys, values, per_key)}]
+        start = torch.empty(0, device=self.device)  # rsl-rl's: float32, so that ints and bools promote as there
+        self.ep_extras = [{k: torch.cat([start, *(torch.as_tensor(ep[k], device=self.device).reshape(-1)
+                                                  for ep in self.ep_extras if k in ep)]) for k in keys}]
 
     def log(self, *args, **kwargs) -> None:
         self.flush()
