@@ -22,8 +22,8 @@
 #            sbs's choice, else table5:baseline:1) side by side, each for PAPER_MIN minutes, in the committed
 #            campaign root results/campaign or the one a row names; PAPER_FLAGS go to every row
 #   factors  the solver variants of warpadv/evaluation/bench.py FACTORS, with the shipped walker
-#   cache    Warp's kernel cache into $OUT; unpack it as `mkdir .warpcache && cat warpcache.tgz.part* | tar -xz
-#            -C .warpcache --strip-components=1` and carry .warpcache: a new machine then skips the compile
+#   cache    Warp's kernel cache into $OUT; join it as `cat warpcache.tgz.part* > .warpcache.tgz` (git-ignored, 10 MB
+#            for the 31 MB cache) and carry .warpcache.tgz with the last kit part: a new machine then skips the compile
 #   pack     (on exit) logs into one tar; the campaign's stage folders changed in this call, tidied (curves.csv,
 #            the newest checkpoint), without event files, into parts of 15 MB
 set -uo pipefail
@@ -32,7 +32,7 @@ ln -sfn ../kernels warpadv/kernels; ln -sfn ../tasks warpadv/tasks
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}; W=/tmp/gpu; mkdir -p "$OUT" "$W"
 ROOT=${ROOT:-results/campaign}; DEVICE=${DEVICE:-cuda}  # DEVICE=cpu: a dry run here
-if [ -d .warpcache ] && [ ! -d ~/.cache/warp ]; then mkdir -p ~/.cache && cp -r .warpcache ~/.cache/warp; fi
+if [ -f .warpcache.tgz ] && [ ! -d ~/.cache/warp ]; then mkdir -p ~/.cache && tar -xzf .warpcache.tgz -C ~/.cache; fi
 L=$W/logs; rm -rf "$L"; mkdir -p "$L"; touch "$W/start"  # this call's logs; pack returns what changed after it
 END=$((SECONDS + ${DEADLINE_S:-560}))
 left() { echo $(( END - SECONDS - ${1:-0} )); }  # seconds to the deadline, less a margin
