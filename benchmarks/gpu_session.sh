@@ -92,7 +92,8 @@ PY
   paper)
     [ -z "${ROWS:-}" ] && [ -s "$W/stage1_rows" ] && ROWS=$(cat "$W/stage1_rows")
     # A machine taken back mid-call returns nothing: its first paper call is short, so a checkpoint comes back early.
-    [ -e "$W/paper_called" ] || END=$(( SECONDS + ${FIRST_PAPER_S:-270} < END ? SECONDS + ${FIRST_PAPER_S:-270} : END ))
+    first_end=$(( SECONDS + ${FIRST_PAPER_S:-270} ))
+    [ -e "$W/paper_called" ] || END=$(( first_end < END ? first_end : END ))
     touch "$W/paper_called"
     minutes=${PAPER_MIN:-$(python3 -c "print(max(($(left) - 150) / 60, 0.5))")}  # startup and one chunk's slack
     for r in ${ROWS:-table5:baseline:1}; do

@@ -23,6 +23,14 @@ REWARD_TERMS = (
 )
 
 
+@wp.func
+def pd_demand(kp: wp.array2d(dtype=float), kd: wp.array2d(dtype=float), joint_target: wp.array2d(dtype=float),
+              joint_q: wp.array2d(dtype=float), joint_qd: wp.array2d(dtype=float), e: int, j: int) -> float:
+    """Joint j's PD torque demand in env e, before the actuator clips it (kp, kd and joint_qd per dof, the
+    base free joint's 6 first; joint_target and joint_q per coordinate, its 7 first)."""
+    return kp[e, 6 + j] * (joint_target[e, 7 + j] - joint_q[e, 7 + j]) - kd[e, 6 + j] * joint_qd[e, 6 + j]
+
+
 @wp.kernel
 def rewards(
     base_pos: wp.array(dtype=wp.vec3),
@@ -112,8 +120,7 @@ def rewards(
         dqd = (qd - last_joint_qd[e, j]) / dt
         acc += dqd * dqd
         vel += qd * qd
-        tau = kp[e, 6 + j] * (joint_target[e, 7 + j] - joint_q[e, 7 + j]) - kd[e, 6 + j] * qd
-        tau = wp.clamp(tau, -torque_limit[j], torque_limit[j])
+        tau = wp.clamp(pd_demand(kp, kd, joint_target, joint_q, joint_qd, e, j), -torque_limit[j], torque_limit[j])
         tau2 += tau * tau
         da = actions[e, j] - last_actions[e, j]
         rate += da * da

@@ -2,6 +2,8 @@
 
 import warp as wp
 
+from .rewards import pd_demand
+
 SHI_TERMS = ("alive", "orientation", "shake", "torque")
 
 
@@ -34,7 +36,7 @@ def shi_rewards(
     w = ang_vel_b[e]
     over = float(0.0)
     for j in range(12):
-        tau = kp[e, 6 + j] * (joint_target[e, 7 + j] - joint_q[e, 7 + j]) - kd[e, 6 + j] * joint_qd[e, 6 + j]
+        tau = pd_demand(kp, kd, joint_target, joint_q, joint_qd, e, j)
         over += wp.max(wp.abs(tau) / torque_limit[j] - 1.0, 0.0)
     terms[e, 0] = -alive
     terms[e, 1] = orientation * g[2]

@@ -7,8 +7,8 @@ device tensor, and a float32 copy of it is the lr of a fused Adam (capturable on
 minibatch step (forward, backward, gradient clipping, both optimizer steps) is one CUDA graph that
 reads static buffers, which each minibatch's indices gather into; it holds PPO's settings as constants,
 so a setting changed between updates has it captured anew. rsl-rl's observation normalizers and RNNs
-get twins with the same arithmetic and no host sync (every step, in the rollout too). Checkpoints keep rsl-rl's format. Where the
-fast update or the graph cannot run, FastPPO says so in one line, at construction.
+get twins with the same arithmetic and no host sync (every step, in the rollout too). Checkpoints keep
+rsl-rl's format. Where the fast update or the graph cannot run, FastPPO says so in one line, at construction.
 
 CaTPPO: rsl-rl-lib's RolloutStorage keeps dones as bytes, so a fractional termination probability
 passed as `dones` would silently become 0. CaTPPO carries it in float, beside the storage, and
@@ -77,7 +77,7 @@ class FastPPO(PPO):
 
     def __init__(self, *args, fast_update: bool = True, cuda_graph: bool = False, tf32: bool = False, **kwargs):
         super().__init__(*args, **kwargs)
-        without_host_syncs(self.actor, self.critic, *([self.rnd] if self.rnd else []))
+        without_host_syncs(*self._models())
         on_cuda = torch.device(self.device).type == "cuda"
         # The minibatch gather below is flat (feedforward), has no symmetry augmentation, and steps a fused Adam.
         self.fast_update = allowed(fast_update, "rsl-rl-lib's own update", {
@@ -98,6 +98,10 @@ class FastPPO(PPO):
         self._batch: RolloutStorage.Batch | None = None
         self._batch_buffers: list[torch.Tensor] = []
         self._reset_graph()
+
+    def _models(self) -> tuple[nn.Module, ...]:
+        """The learned models: actor, critic and, where on, RND."""
+        return (self.actor, self.critic, *([self.rnd] if self.rnd else []))
 
     def _use_device_steps(self) -> None:
         use_device_steps(self.optimizer, self.use_cuda_graph, self._optimizer_lr)
@@ -149,7 +153,7 @@ class FastPPO(PPO):
                 losses = self._graphed_step() if self.use_cuda_graph else self._minibatch_step(self._batch)
                 loss_sums = losses.clone() if loss_sums is None else loss_sums.add_(losses)
         obs = st.observations.flatten(0, 1)
-        for model in (self.actor, self.critic, *([self.rnd] if self.rnd else [])):
+        for model in self._models():
             model.update_normalization(obs)
         num_updates = self.num_learning_epochs * self.num_mini_batches
         st.clear()
@@ -266,6 +270,7 @@ class FastPPO(PPO):
             self._set_lr()
             self._reset_graph()  # the optimizer's state tensors are new
         return load_iteration
+
 
 class InPlaceNormalization(EmpiricalNormalization):
     """rsl-rl's running mean and variance, the same arithmetic with no host sync and in place: rsl-rl reads
