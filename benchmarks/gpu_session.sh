@@ -27,6 +27,17 @@
 #   pack     (on exit) logs into one tar; the campaign's stage folders changed in this call, tidied (curves.csv,
 #            the newest checkpoint), without event files, into parts of 15 MB
 set -uo pipefail
+# Bad knobs stop here, in one line, before the kit or a compile is spent on them.
+bad() { echo "gpu_session.sh: $1" >&2; exit 2; }
+for knob in DEADLINE_S FIRST_PAPER_S SBS_ITERS ENV_DIV; do
+  v=${!knob:-}; [ -z "$v" ] || [[ $v =~ ^[1-9][0-9]*$ ]] || bad "$knob=$v is not a whole number above 0: set it to seconds (or a count), or unset it"
+done
+[ -z "${PAPER_MIN:-}" ] || [[ $PAPER_MIN =~ ^[0-9]*\.?[0-9]+$ ]] || bad "PAPER_MIN=$PAPER_MIN is not a number of minutes: set it like PAPER_MIN=8, or unset it for the call's deadline"
+for r in ${ROWS:-}; do
+  [[ $r =~ ^(table[45]|memory):[a-z0-9_]+:[1-9][0-9]*(:results/campaign[A-Za-z0-9_-]*)?$ ]] \
+    || bad "ROWS entry '$r' is not table:row:seed[:root]: write it like table5:baseline:1 or table4:full:2:results/campaign-tuned"
+done
+for stage in "$@"; do [[ " checks sbs paper factors cache pack " == *" $stage "* ]] || bad "unknown stage '$stage': choose from checks sbs paper factors cache pack"; done
 # The device has no package index: link kernels/ and tasks/ into warpadv/ instead of pip install -e.
 ln -sfn ../kernels warpadv/kernels; ln -sfn ../tasks warpadv/tasks
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
