@@ -174,12 +174,17 @@ def finished(log_dir: Path) -> bool:
     return progress["finished"] if progress else (Path(log_dir) / "summary.json").is_file()
 
 
+# How a call computes, not what the run learns: a later call may turn the captured update or TF32 on or off.
+SPEED_FLAGS = {"--ppo.cuda-graph", "--ppo.no-cuda-graph", "--ppo.tf32", "--ppo.no-tf32"}
+
+
 def _experiment(args: list[str]) -> list[str]:
-    """args less --time-limit-min, which bounds one call, and --iterations, which a later call may raise."""
+    """args less --time-limit-min, which bounds one call, --iterations, which a later call may raise, and
+    SPEED_FLAGS."""
     skip = {"--time-limit-min", "--iterations"}
     flag_at = {i for i, a in enumerate(args) if a in skip}
-    return [a for i, a in enumerate(args)
-            if i not in flag_at and i - 1 not in flag_at and not a.startswith(tuple(f + "=" for f in skip))]
+    return [a for i, a in enumerate(args) if i not in flag_at and i - 1 not in flag_at and a not in SPEED_FLAGS
+            and not a.startswith(tuple(f + "=" for f in skip))]
 
 
 def start_iteration(task) -> int:
@@ -226,7 +231,8 @@ def train_stage(args: list[str]) -> dict:
                         "finished": False, "chunks": []}
         elif _experiment(progress["args"]) != _experiment(args):
             raise UserError(f"{log_dir} holds a run of other flags ({' '.join(_experiment(progress['args']))}): "
-                            "repeat them (only --iterations and --time-limit-min may change), or use another --root")
+                            "repeat them (only --iterations, --time-limit-min and the --ppo speed flags may change), "
+                            "or use another --root")
         elif task.iterations != progress["target"]:  # a longer (or shorter) target: pass 2 extends pass 1
             progress["target"], progress["finished"] = task.iterations, progress["done"] >= task.iterations
         if progress["finished"]:
