@@ -22,6 +22,9 @@
 #            sbs's choice, else table5:baseline:1) side by side, each for PAPER_MIN minutes, in the committed
 #            campaign root results/campaign or the one a row names; PAPER_FLAGS go to every row
 #   factors  the solver variants of warpadv/evaluation/bench.py FACTORS, with the shipped walker
+#   eval     evaluate.py report at the paper's 240 agents on the GPU, sim-to-sim left to the CPU (--budget.sim2sim-trials
+#            0): EVAL_POLICIES="name ckpt ..." (default: ROOT's newest Stage I checkpoint of seed 1 and the shipped
+#            walker) against ADVERSARY (default: the shipped one), EVAL_FLAGS to the report; returns report.tgz
 #   cache    Warp's kernel cache into $OUT; join it as `cat warpcache.tgz.part* > .warpcache.tgz` (git-ignored, 10 MB
 #            for the 31 MB cache) and carry .warpcache.tgz with the last kit part: a new machine then skips the compile
 #   pack     (on exit) logs into one tar; the campaign's stage folders changed in this call, tidied (curves.csv,
@@ -37,7 +40,7 @@ for r in ${ROWS:-}; do
   [[ $r =~ ^(table[45]|memory):[a-z0-9_]+:[1-9][0-9]*(:results/campaign[A-Za-z0-9_-]*)?$ ]] \
     || bad "ROWS entry '$r' is not table:row:seed[:root]: write it like table5:baseline:1 or table4:full:2:results/campaign-tuned"
 done
-for stage in "$@"; do [[ " checks sbs paper factors cache pack " == *" $stage "* ]] || bad "unknown stage '$stage': choose from checks sbs paper factors cache pack"; done
+for stage in "$@"; do [[ " checks sbs paper factors eval cache pack " == *" $stage "* ]] || bad "unknown stage '$stage': choose from checks sbs paper factors eval cache pack"; done
 # The device has no package index: link kernels/ and tasks/ into warpadv/ instead of pip install -e.
 ln -sfn ../kernels warpadv/kernels; ln -sfn ../tasks warpadv/tasks
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -118,8 +121,14 @@ PY
       --factors ${FACTORS:-default iterations_10 iterations_4 ls_iterations_10 tolerance_1e-5 njmax_128 njmax_96_nconmax_24} \
       --policy ${POLICY:-assets/policies/locomotion.pt} --out "$L/factors.json" > "$L/factors.log" 2>&1
     grep -A14 "^device:" "$L/factors.log" ;;
+  eval)
+    stage1=$(ls "$ROOT"/stage1/seed1/model_*.pt 2>/dev/null | sort -V | tail -1)
+    policies=${EVAL_POLICIES:-${stage1:+$(basename "$ROOT")_stage1 $stage1} shipped_tuned assets/policies/locomotion.pt}
+    timeout "$(left 30)" python3 scripts/evaluate.py report --policies $policies --device "$DEVICE" \
+      --adversary "${ADVERSARY:-assets/policies/adversary.pt}" --budget.sim2sim-trials 0 ${EVAL_FLAGS:-} \
+      --out "$W/report" > "$L/report.log" 2>&1
+    tar -C "$W" -czf "$OUT/report.tgz" report; grep "^\[" "$L/report.log" || tail -5 "$L/report.log" ;;
   cache)
     tar -C ~/.cache -czf - warp | split -b 15M -d - "$OUT/warpcache.tgz.part"; ls -la "$OUT" | grep warpcache ;;
   pack) ;;  # on exit (trap above)
-  *) echo "unknown stage $stage: checks sbs paper factors cache pack"; exit 2 ;;
 esac; done

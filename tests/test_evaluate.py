@@ -9,6 +9,7 @@ import json
 import math
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import mujoco
@@ -305,6 +306,17 @@ def test_report_builds_with_tiny_settings(victim, tmp_path, capsys):
     assert lines[2].startswith("| Termination count per step")  # Table IV's form leads, with its env count
     assert f"at {TINY.num_envs} envs" in lines[2] and "[tiny_victim] attack_clean: count per step" in "\n".join(progress)
     assert (tmp_path / "export" / "tiny_victim" / "policy.pt").is_file()
+
+
+def test_a_report_without_sim_to_sim_leaves_its_rows_out(victim, tmp_path):
+    """--budget.sim2sim-trials 0, for a GPU call: the CPU's plain-MuJoCo runs are skipped, the rest is whole."""
+    results = report({"tiny_victim": victim}, tmp_path, budget=replace(TINY, sim2sim_trials=0))
+    assert set(results["tiny_victim"]) == {"attack_clean", "min_push", "tracking", "stairs"}
+    md = (tmp_path / "report.md").read_text()
+    ours = md.split("## The paper's numbers")[0]
+    assert "Stairs success rate" in ours and "Sim-to-sim" not in ours and (tmp_path / "summary.png").is_file()
+    with pytest.raises(UserError, match="--budget.sim2sim-trials 0 or more"):
+        report({"tiny_victim": victim}, tmp_path, budget=replace(TINY, sim2sim_trials=-1))
 
 
 def test_report_saves_each_finished_policy_before_the_next(victim, tmp_path):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
+from ..errors import UserError
 from ..kernels.terminations import TERMINATION_TERMS
 from ..policies.export import export_policy
 from ..policies.victim import VictimFile, check_victim
@@ -34,6 +35,8 @@ class Budget:
     push_max: float = 5.0
     stairs_time_s: float = 20.0
     sim2sim_trials: int = 15
+    """Plain-MuJoCo trials per terrain; 0 leaves sim-to-sim and attack transfer out (they run on the CPU, so a
+    GPU call skips them and the CPU runs them apart)."""
     sim2sim_s: float = 20.0
 
 
@@ -96,7 +99,8 @@ def _summary_row(r: dict) -> dict[str, str]:
         **({"stairs_success": _fmt(st["success_rate"]),
             "stairs_time": _fmt(st["time_to_top_s"]["mean"], st["time_to_top_s"]["std"]),
             "stairs_hesitation": _fmt(st["hesitation_s"]["mean"], st["hesitation_s"]["std"])} if st else {}),
-        **{f"sim2sim_{t}": f"{r[f'sim_to_sim_{t}']['falls']} / {r[f'sim_to_sim_{t}']['trials']}" for t in SIM_TERRAINS},
+        **{f"sim2sim_{t}": f"{r[f'sim_to_sim_{t}']['falls']} / {r[f'sim_to_sim_{t}']['trials']}" for t in SIM_TERRAINS
+           if f"sim_to_sim_{t}" in r},
     }
 
 
@@ -124,10 +128,11 @@ def _plots(results: dict, out: Path) -> None:
         "min push velocity [m/s]": [(results[n]["min_push"]["min_push_velocity"]["mean"] or 0.0,
                                      results[n]["min_push"]["min_push_velocity"]["std"] or 0.0) for n in names],
         "stairs success rate": [(results[n].get("stairs", {}).get("success_rate", 0.0), 0.0) for n in names],
-        "sim-to-sim falls (unseen terrain)": [(results[n]["sim_to_sim_unseen"]["falls"], 0.0) for n in names],
         "terminations per episode (clean)": [(results[n]["attack_clean"]["episode_termination_metric"] or 0.0, 0.0)
                                              for n in names],
     }
+    if all("sim_to_sim_unseen" in results[n] for n in names):
+        bars["sim-to-sim falls (unseen terrain)"] = [(results[n]["sim_to_sim_unseen"]["falls"], 0.0) for n in names]
     fig = Figure(figsize=(3.2 * len(bars), 3.2))
     axes = fig.subplots(1, len(bars))
     for ax, (title, vals) in zip(axes, bars.items()):
@@ -195,8 +200,10 @@ def _sim_runs(name: str, path: str | Path, victim: VictimFile, adversary: str | 
     """The report's sim-to-sim runs of one victim, as (headline kind, run): scripted malicious commands in plain
     MuJoCo on each terrain (an rsl-rl checkpoint as its TorchScript export, an exported file as it is) and, given an
     adversary, its attack transfer on each terrain."""
-    sim_file = export_policy(path, out / "export" / name)["torchscript"] if victim.format == "rsl_rl" else path
     trials, duration = budget.sim2sim_trials, budget.sim2sim_s
+    if trials == 0:
+        return {}
+    sim_file = export_policy(path, out / "export" / name)["torchscript"] if victim.format == "rsl_rl" else path
     runs = {f"sim_to_sim_{t}": ("sim_to_sim", partial(sim_to_sim, sim_file, trials, duration, terrain=t,
                                                      victim_spec=victim_spec)) for t in SIM_TERRAINS}
     if adversary is not None:
@@ -215,6 +222,9 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     out/results.json after each policy (so a cut-off run keeps what it finished); then write out/tracking.png,
     out/summary.png and out/report.md (the paper's numbers beside ours, and any attack transfer's section)."""
     b = budget or (TINY if tiny else Budget())
+    if b.num_envs < 1 or b.sim2sim_trials < 0:
+        raise UserError(f"report budget num_envs={b.num_envs}, sim2sim_trials={b.sim2sim_trials}: give "
+                        "--budget.num-envs 1 or more and --budget.sim2sim-trials 0 or more (0 skips sim-to-sim)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = {}
