@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import gc
 import math
 
+import newton
 import numpy as np
 import pytest
 import torch
@@ -158,3 +160,21 @@ def test_a_fall_on_the_last_step_is_no_time_out() -> None:
     _, _, dones, extras = e.step(torch.zeros(2, 12))
     assert dones.tolist() == [1.0, 1.0] and extras["time_outs"].tolist() == [0.0, 0.0]
     assert extras["log"]["/termination/time_out"].item() == 0.0
+
+
+def test_a_new_env_frees_the_memory_of_the_env_dropped_before_it() -> None:
+    """Stage III after Stage II in one process (paper.py), or a report's metric after metric: the env let go
+    of is a reference cycle, so without a collection its model and device arrays would live beside the next."""
+    def live() -> int:
+        return sum(isinstance(o, newton.Model) for o in gc.get_objects())
+
+    gc.collect()
+    before = live()
+    gc.disable()
+    try:
+        Go2Env(EnvCfg(), 2, device="cpu")
+        assert live() == before + 1  # dropped, and still alive: only a collection frees it
+        kept = Go2Env(EnvCfg(), 2, device="cpu")
+        assert live() == before + 1 and kept.num_envs == 2
+    finally:
+        gc.enable()

@@ -8,6 +8,7 @@ assembles the observations. Torch reads every Warp buffer through zero-copy view
 
 from __future__ import annotations
 
+import gc
 import math
 
 import newton
@@ -49,6 +50,7 @@ class Go2Env(VecEnv):
             raise UserError(f"num_envs must be positive, got {num_envs}: pass --num-envs N with N >= 1")
         if cfg.decimation % 2:
             raise UserError(f"decimation must be even (state buffers swap each substep), got {cfg.decimation}")
+        gc.collect()  # an env dropped earlier is a reference cycle (model, solver, graphs): free its memory first
         wp.init()
         self.cfg = cfg
         self.num_envs = num_envs
