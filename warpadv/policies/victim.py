@@ -4,11 +4,11 @@ checked against the spec before any simulator is built, and run in our env throu
 In the step loop the adapter is three torch ops on the device: a gather of our actor view into the
 policy's input order (a precomputed index), a multiply by the policy's scale over ours and a clamp, then
 a gather of the actions back into our joint order. The rsl-rl and TorchScript paths never leave the
-device. ONNX runs in onnxruntime on the cpu: each step copies the observation to the host and the
-actions back, free on a cpu env and one host round trip (a sync) per step on cuda (binding device
-buffers through onnxruntime's IOBinding would avoid it; not done). A file exported with a fixed batch
-(rsl-rl's and IsaacLab's exporters fix it at 1) runs in chunks of that batch: one session call per env
-and step at batch 1, so export a dynamic batch axis, or pass the TorchScript file, for large env counts.
+device, nor does an ONNX graph of MLP ops (what MLP exporters write): it runs as torch ops on the device
+at any batch (.onnx_graph). Any other ONNX graph runs in onnxruntime on the cpu, as it says in one line:
+each step copies the observation to the host and the actions back, one host round trip (a sync) per step
+on cuda, in chunks of the file's batch where it is fixed (rsl-rl's and IsaacLab's exporters fix it at 1:
+one session call per env and step), so export a dynamic batch axis, or pass the TorchScript file.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from ..errors import UserError
 from ..simulation.config import EnvCfg, ObsCfg
 from .checkpoint import load_checkpoint, mlp_dims, require_checkpoint
 from .frozen import load_frozen_policy
+from .onnx_graph import onnx_on_device
 from .victim_spec import VictimSpec, resolve_spec
 
 NUM_ACTIONS = 12
@@ -123,6 +124,10 @@ def check_victim(path: str | Path, spec: str | VictimSpec = "warpadv", obs: ObsC
 def _runner(victim: VictimFile, device: str) -> Callable[[torch.Tensor], torch.Tensor]:
     """The policy as a function of its own (N, D) input."""
     if victim.format == "onnx":
+        graph, why_not = onnx_on_device(victim.path, device)
+        if graph is not None:
+            return graph
+        print(f"--victim {victim.path}: {why_not}, so onnxruntime runs it on the cpu, a host round trip per step")
         session = _onnx_session(victim.path)
         name, batch = session.get_inputs()[0].name, session.get_inputs()[0].shape[0]
 

@@ -1,0 +1,92 @@
+"""An ONNX policy graph run as torch ops on the env's device, where every node is one of OPS: the graphs
+that MLP exporters write (rsl-rl's as_onnx, IsaacLab's exporter, torch.onnx.export of an MLP) are normalizer
+arithmetic, Gemm or MatMul, and activations. No host round trip per step, and a file exported with a batch
+of 1 runs any batch at once (these ops broadcast over it). A graph with another op is left to onnxruntime."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+Op = Callable[[list[torch.Tensor], dict], torch.Tensor]
+
+
+def _gemm(x: list[torch.Tensor], a: dict) -> torch.Tensor:
+    """Y = alpha * A' B' + beta * C, A' and B' transposed where transA and transB say so."""
+    left = x[0].transpose(-1, -2) if a.get("transA", 0) else x[0]
+    right = x[1].transpose(-1, -2) if a.get("transB", 0) else x[1]
+    y = a.get("alpha", 1.0) * (left @ right)
+    return y + a.get("beta", 1.0) * x[2] if len(x) > 2 and x[2] is not None else y
+
+
+def _clip(x: list[torch.Tensor], a: dict) -> torch.Tensor:
+    """Bounds as inputs (opset 11 on, an empty name for a missing one) or as attributes (before)."""
+    low = x[1] if len(x) > 1 and x[1] is not None else a.get("min")
+    high = x[2] if len(x) > 2 and x[2] is not None else a.get("max")
+    return torch.clamp(x[0], low, high)
+
+
+OPS: dict[str, Op] = {
+    "Gemm": _gemm,
+    "MatMul": lambda x, a: x[0] @ x[1],
+    "Add": lambda x, a: x[0] + x[1],
+    "Sub": lambda x, a: x[0] - x[1],
+    "Mul": lambda x, a: x[0] * x[1],
+    "Div": lambda x, a: x[0] / x[1],
+    "Neg": lambda x, a: -x[0],
+    "Sqrt": lambda x, a: torch.sqrt(x[0]),
+    "Identity": lambda x, a: x[0],
+    "Clip": _clip,
+    "Relu": lambda x, a: F.relu(x[0]),
+    "Elu": lambda x, a: F.elu(x[0], a.get("alpha", 1.0)),
+    "Selu": lambda x, a: F.selu(x[0]),
+    "LeakyRelu": lambda x, a: F.leaky_relu(x[0], a.get("alpha", 0.01)),
+    "Tanh": lambda x, a: torch.tanh(x[0]),
+    "Sigmoid": lambda x, a: torch.sigmoid(x[0]),
+    "Softplus": lambda x, a: F.softplus(x[0]),
+}
+
+
+class OnnxGraph(torch.nn.Module):
+    """The graph's nodes in file order (ONNX stores them topologically sorted), its weights on `device`."""
+
+    def __init__(self, graph, device: str):
+        from onnx import helper, numpy_helper
+
+        super().__init__()
+        self.values = {t.name: torch.as_tensor(numpy_helper.to_array(t).copy(), device=device)
+                       for t in graph.initializer}
+        self.nodes = []
+        for node in graph.node:
+            attrs = {a.name: helper.get_attribute_value(a) for a in node.attribute}
+            if node.op_type == "Constant":  # a weight written as a node: a value from the start
+                self.values[node.output[0]] = torch.as_tensor(numpy_helper.to_array(attrs["value"]).copy(),
+                                                              device=device)
+            else:
+                self.nodes.append((OPS[node.op_type], list(node.input), node.output[0], attrs))
+        self.input, self.output = graph.input[0].name, graph.output[0].name
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        values = {**self.values, self.input: x}
+        for op, inputs, output, attrs in self.nodes:
+            values[output] = op([values[i] if i else None for i in inputs], attrs)
+        return values[self.output]
+
+
+def onnx_on_device(path: Path, device: str) -> tuple[OnnxGraph | None, str]:
+    """(the graph as torch ops, "") where OPS covers it, else (None, why not) for onnxruntime to run it."""
+    try:
+        import onnx
+    except ImportError:
+        return None, "the onnx package is missing (pip install onnx)"
+    graph = onnx.load(str(path)).graph
+    # a Constant as exporters write it (a "value" tensor) is a weight; one in another form is another op
+    others = sorted({"Constant (not a value tensor)" if n.op_type == "Constant" else n.op_type for n in graph.node
+                     if n.op_type not in OPS and not (n.op_type == "Constant" and n.attribute[0].name == "value")})
+    if others:
+        return None, f"its op{'s' if len(others) > 1 else ''} {', '.join(others)} {'are' if len(others) > 1 else 'is'}" \
+                     " not among warpadv.policies.onnx_graph.OPS"
+    return OnnxGraph(graph, device), ""
