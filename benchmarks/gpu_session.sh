@@ -23,8 +23,8 @@
 #            campaign root results/campaign or the one a row names; PAPER_FLAGS go to every row
 #   factors  the solver variants of warpadv/evaluation/bench.py FACTORS, with the shipped walker
 #   eval     evaluate.py report at the paper's 240 agents on the GPU, sim-to-sim left to the CPU (--budget.sim2sim-trials
-#            0): EVAL_POLICIES="name ckpt ..." (default: ROOT's newest Stage I checkpoint of seed 1 and the shipped
-#            walker) against ADVERSARY (default: the shipped one), EVAL_FLAGS to the report; returns report.tgz
+#            0): EVAL_POLICIES="name ckpt ..." (default: each campaign root's newest Stage I checkpoint of seed 1 and the
+#            shipped walker) against ADVERSARY (default: the shipped one), EVAL_FLAGS to the report; returns report.tgz
 #   cache    Warp's kernel cache into $OUT; join it as `cat warpcache.tgz.part* > .warpcache.tgz` (git-ignored, 10 MB
 #            for the 31 MB cache) and carry .warpcache.tgz with the last kit part: a new machine then skips the compile
 #   pack     (on exit) logs into one tar; the campaign's stage folders changed in this call, tidied (curves.csv,
@@ -32,15 +32,26 @@
 set -uo pipefail
 # Bad knobs stop here, in one line, before the kit or a compile is spent on them.
 bad() { echo "gpu_session.sh: $1" >&2; exit 2; }
-for knob in DEADLINE_S FIRST_PAPER_S SBS_ITERS ENV_DIV; do
+for knob in FIRST_PAPER_S SBS_ITERS ENV_DIV; do
   v=${!knob:-}; [ -z "$v" ] || [[ $v =~ ^[1-9][0-9]*$ ]] || bad "$knob=$v is not a whole number above 0: set it to seconds (or a count), or unset it"
 done
-[ -z "${PAPER_MIN:-}" ] || [[ $PAPER_MIN =~ ^[0-9]*\.?[0-9]+$ ]] || bad "PAPER_MIN=$PAPER_MIN is not a number of minutes: set it like PAPER_MIN=8, or unset it for the call's deadline"
+[ -z "${DEADLINE_S:-}" ] || { [[ $DEADLINE_S =~ ^[0-9]+$ ]] && (( DEADLINE_S >= 120 )); } \
+  || bad "DEADLINE_S=$DEADLINE_S is not a whole number of seconds from 120 on (each stage keeps a margin of up to 60 s): set it like DEADLINE_S=560, or unset it"
+[ -z "${PAPER_MIN:-}" ] || [[ $PAPER_MIN =~ ^[0-9]*\.?[0-9]+$ && $PAPER_MIN =~ [1-9] ]] || bad "PAPER_MIN=$PAPER_MIN is not a number of minutes above 0: set it like PAPER_MIN=8, or unset it for the call's deadline"
 for r in ${ROWS:-}; do
   [[ $r =~ ^(table[45]|memory):[a-z0-9_]+:[1-9][0-9]*(:results/campaign[A-Za-z0-9_-]*)?$ ]] \
     || bad "ROWS entry '$r' is not table:row:seed[:root]: write it like table5:baseline:1 or table4:full:2:results/campaign-tuned"
 done
-for stage in "$@"; do [[ " checks sbs paper factors eval cache pack " == *" $stage "* ]] || bad "unknown stage '$stage': choose from checks sbs paper factors eval cache pack"; done
+for stage in "$@"; do case $stage in checks|sbs|paper|factors|eval|cache|pack) ;;
+  *) bad "unknown stage '$stage': choose from checks sbs paper factors eval cache pack, one word each" ;; esac; done
+read -ra eval_policies <<< "${EVAL_POLICIES:-}"  # read splits without expanding globs
+if [[ " $* " == *" eval "* ]]; then
+  (( ${#eval_policies[@]} % 2 == 0 )) || bad "EVAL_POLICIES has ${#eval_policies[@]} word(s): give name and checkpoint pairs, like EVAL_POLICIES=\"paper results/campaign/stage1/seed1/model_1999.pt\""
+  for ((i = 1; i < ${#eval_policies[@]}; i += 2)); do
+    [ -f "${eval_policies[i]}" ] || bad "EVAL_POLICIES: ${eval_policies[i]} is no file: give a checkpoint of this tree"
+  done
+  [ -f "${ADVERSARY:-assets/policies/adversary.pt}" ] || bad "ADVERSARY=${ADVERSARY:-assets/policies/adversary.pt} is no file: give an adversary checkpoint, or unset it for the shipped one"
+fi
 # The device has no package index: link kernels/ and tasks/ into warpadv/ instead of pip install -e.
 ln -sfn ../kernels warpadv/kernels; ln -sfn ../tasks warpadv/tasks
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -49,7 +60,7 @@ ROOT=${ROOT:-results/campaign}; DEVICE=${DEVICE:-cuda}  # DEVICE=cpu: a dry run 
 if [ -f .warpcache.tgz ] && [ ! -d ~/.cache/warp ]; then mkdir -p ~/.cache && tar -xzf .warpcache.tgz -C ~/.cache; fi
 L=$W/logs; rm -rf "$L"; mkdir -p "$L"; touch "$W/start"  # this call's logs; pack returns what changed after it
 END=$((SECONDS + ${DEADLINE_S:-560}))
-left() { echo $(( END - SECONDS - ${1:-0} )); }  # seconds to the deadline, less a margin
+left() { local s=$(( END - SECONDS - ${1:-0} )); echo $(( s > 1 ? s : 1 )); }  # to the deadline, less a margin (timeout 0 is none)
 pack() {
   for root in results/campaign*; do python3 scripts/paper.py tidy --root "$root" > /dev/null 2>&1; done
   cp "$L"/* "$OUT"/ 2>/dev/null
@@ -122,12 +133,22 @@ PY
       --policy ${POLICY:-assets/policies/locomotion.pt} --out "$L/factors.json" > "$L/factors.log" 2>&1
     grep -A14 "^device:" "$L/factors.log" ;;
   eval)
-    stage1=$(ls "$ROOT"/stage1/seed1/model_*.pt 2>/dev/null | sort -V | tail -1)
-    policies=${EVAL_POLICIES:-${stage1:+$(basename "$ROOT")_stage1 $stage1} shipped_tuned assets/policies/locomotion.pt}
-    timeout "$(left 30)" python3 scripts/evaluate.py report --policies $policies --device "$DEVICE" \
+    rm -rf "$W/report"  # a warm machine keeps /tmp/gpu: no earlier call's report comes back as this one's
+    if [ ${#eval_policies[@]} -eq 0 ]; then  # every root's newest Stage I of seed 1, and the shipped walker
+      for root in results/campaign*; do
+        ckpt=$(ls "$root"/stage1/seed1/model_*.pt 2>/dev/null | sort -V | tail -1)
+        [ -n "$ckpt" ] || { echo "eval: $root has no Stage I checkpoint yet"; continue; }
+        grep -qs '"finished": true' "$root/stage1/seed1/progress.json" || echo "eval: $root's Stage I is not finished"
+        eval_policies+=("$(basename "$root")_stage1" "$ckpt")
+      done
+      eval_policies+=(shipped_tuned assets/policies/locomotion.pt)
+    fi
+    echo "eval: ${eval_policies[*]}"
+    timeout "$(left 30)" python3 scripts/evaluate.py report --policies "${eval_policies[@]}" --device "$DEVICE" \
       --adversary "${ADVERSARY:-assets/policies/adversary.pt}" --budget.sim2sim-trials 0 ${EVAL_FLAGS:-} \
       --out "$W/report" > "$L/report.log" 2>&1
-    tar -C "$W" -czf "$OUT/report.tgz" report; grep "^\[" "$L/report.log" || tail -5 "$L/report.log" ;;
+    [ -s "$W/report/results.json" ] && tar -C "$W" -czf "$OUT/report.tgz" report
+    grep "^\[" "$L/report.log" || tail -5 "$L/report.log" ;;
   cache)
     tar -C ~/.cache -czf - warp | split -b 15M -d - "$OUT/warpcache.tgz.part"; ls -la "$OUT" | grep warpcache ;;
   pack) ;;  # on exit (trap above)

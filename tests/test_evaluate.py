@@ -24,6 +24,7 @@ from tensordict import TensorDict
 from warpadv.attacks.spaces import attackable_columns
 from warpadv.errors import UserError
 from warpadv.evaluation import metrics as ev
+from warpadv.evaluation import report as report_module
 from warpadv.evaluation import sim2sim
 from warpadv.evaluation.report import TINY, report
 from warpadv.kernels.contact import NUM_PRIVILEGED
@@ -319,8 +320,22 @@ def test_a_report_without_sim_to_sim_leaves_its_rows_out(victim, tmp_path):
         report({"tiny_victim": victim}, tmp_path, budget=replace(TINY, sim2sim_trials=-1))
 
 
-def test_report_saves_each_finished_policy_before_the_next(victim, tmp_path):
-    with pytest.raises(UserError):
-        report({"first": victim, "missing": tmp_path / "missing.pt"}, tmp_path, tiny=True)
+def test_report_checks_every_file_first_and_saves_each_finished_policy(victim, tmp_path, monkeypatch):
+    for policies, adversary, says in (({"first": victim, "missing": tmp_path / "missing.pt"}, None, "missing.pt"),
+                                      ({"first": victim}, tmp_path / "nope.pt", "--adversary checkpoint .*nope.pt")):
+        with pytest.raises(UserError, match=says):
+            report(policies, tmp_path, adversary, tiny=True)
+    assert not (tmp_path / "results.json").exists()  # both failed before any run
+    tracked = []
+
+    def cut_off_at_the_second(*args, **kwargs):
+        tracked.append(args[0])
+        if len(tracked) == 2:
+            raise KeyboardInterrupt
+        return ev.tracking_error(*args, **kwargs)
+
+    monkeypatch.setattr(report_module, "tracking_error", cut_off_at_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        report({"first": victim, "second": victim}, tmp_path, tiny=True)
     saved = json.loads((tmp_path / "results.json").read_text())
     assert list(saved["results"]) == ["first"] and not saved["complete"]

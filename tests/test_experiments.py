@@ -222,7 +222,8 @@ def test_a_used_folder_refuses_other_flags_and_extends_to_more_iterations(root: 
         experiments.run("table4", "full", "attack", tmp_path, (*flags, "--lambda-term", "5"))
     assert [f.name for f in log_dir.glob("model_*.pt")] == [Path(first["checkpoint"]).name]  # nothing lost
     # pass 2, on a GPU that captures the update: a speed flag is no other experiment
-    [longer] = experiments.run("table4", "full", "attack", tmp_path, (*flags, "--iterations", "4", "--ppo.tf32"))
+    [longer] = experiments.run("table4", "full", "attack", tmp_path,
+                               (*flags, "--iterations", "4", "--ppo.tf32", "--ppo.no_cuda_graph"))
     assert (longer["start_iteration"], longer["iterations"]) == (2, 2)
     progress = json.loads((log_dir / "progress.json").read_text())
     assert (progress["target"], progress["done"], progress["finished"]) == (4, 4, True)

@@ -180,11 +180,11 @@ SPEED_FLAGS = {"--ppo.cuda-graph", "--ppo.no-cuda-graph", "--ppo.tf32", "--ppo.n
 
 def _experiment(args: list[str]) -> list[str]:
     """args less --time-limit-min, which bounds one call, --iterations, which a later call may raise, and
-    SPEED_FLAGS."""
+    SPEED_FLAGS, in either spelling tyro takes (--ppo.cuda_graph too)."""
     skip = {"--time-limit-min", "--iterations"}
     flag_at = {i for i, a in enumerate(args) if a in skip}
-    return [a for i, a in enumerate(args) if i not in flag_at and i - 1 not in flag_at and a not in SPEED_FLAGS
-            and not a.startswith(tuple(f + "=" for f in skip))]
+    return [a for i, a in enumerate(args) if i not in flag_at and i - 1 not in flag_at
+            and a.replace("_", "-") not in SPEED_FLAGS and not a.startswith(tuple(f + "=" for f in skip))]
 
 
 def start_iteration(task) -> int:

@@ -14,6 +14,7 @@ from matplotlib.figure import Figure
 
 from ..errors import UserError
 from ..kernels.terminations import TERMINATION_TERMS
+from ..policies.checkpoint import require_checkpoint
 from ..policies.export import export_policy
 from ..policies.victim import VictimFile, check_victim
 from ..policies.victim_spec import resolve_spec
@@ -227,12 +228,17 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
                         "--budget.num-envs 1 or more and --budget.sim2sim-trials 0 or more (0 skips sim-to-sim)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    # every file checked before the first env is built: a bad last one would otherwise fail after the others ran
+    victims = {name: check_victim(path, victim_spec) for name, path in policies.items()}
+    if adversary is not None:
+        require_checkpoint(adversary, "--adversary")
     results = {}
     for name, path in policies.items():
-        victim = check_victim(path, victim_spec)  # checked before its first env is built
+        victim = victims[name]
+        attack = partial(attack_success, path, num_envs=b.num_envs, steps=b.attack_steps, device=device,
+                         episode_s=b.episode_s, victim_spec=victim_spec)
         runs = {
-            "attack_clean": ("attack", lambda: attack_success(path, None, b.num_envs, b.attack_steps, device,
-                                                              episode_s=b.episode_s, victim_spec=victim_spec)),
+            "attack_clean": ("attack", partial(attack, None)),
             "min_push": ("min_push", lambda: min_push_velocity(path, b.num_envs, device, b.push_increment,
                                                                b.push_interval_s, b.push_max, victim_spec=victim_spec)),
             "tracking": ("tracking", lambda: tracking_error(path, b.num_envs, b.tracking_steps, device,
@@ -243,8 +249,7 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
             **_sim_runs(name, path, victim, adversary, out, b, device, victim_spec),
         }
         if adversary is not None:
-            runs["attack"] = ("attack", lambda: attack_success(path, adversary, b.num_envs, b.attack_steps, device,
-                                                               episode_s=b.episode_s, victim_spec=victim_spec))
+            runs["attack"] = ("attack", partial(attack, adversary))
         results[name] = {metric: _timed(name, metric, kind, run) for metric, (kind, run) in runs.items()}
         (out / "results.json").write_text(json.dumps({"budget": asdict(b), "results": results,
                                                       "complete": len(results) == len(policies)}, indent=2))

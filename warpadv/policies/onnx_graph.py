@@ -23,10 +23,16 @@ def _gemm(x: list[torch.Tensor], a: dict) -> torch.Tensor:
 
 
 def _clip(x: list[torch.Tensor], a: dict) -> torch.Tensor:
-    """Bounds as inputs (opset 11 on, an empty name for a missing one) or as attributes (before)."""
+    """Bounds as inputs (opset 11 on, an empty name for a missing one) or as attributes (before); neither: x."""
     low = x[1] if len(x) > 1 and x[1] is not None else a.get("min")
     high = x[2] if len(x) > 2 and x[2] is not None else a.get("max")
-    return torch.clamp(x[0], low, high)
+    return x[0] if low is None and high is None else torch.clamp(x[0], low, high)
+
+
+def _selu(x: list[torch.Tensor], a: dict) -> torch.Tensor:
+    """ONNX's Selu, with its alpha and gamma (their defaults are torch's constants)."""
+    alpha, gamma = a.get("alpha", 1.67326319217681884765625), a.get("gamma", 1.05070102214813232421875)
+    return gamma * torch.where(x[0] > 0, x[0], alpha * torch.expm1(x[0]))
 
 
 OPS: dict[str, Op] = {
@@ -42,11 +48,14 @@ OPS: dict[str, Op] = {
     "Clip": _clip,
     "Relu": lambda x, a: F.relu(x[0]),
     "Elu": lambda x, a: F.elu(x[0], a.get("alpha", 1.0)),
-    "Selu": lambda x, a: F.selu(x[0]),
+    "Selu": _selu,
     "LeakyRelu": lambda x, a: F.leaky_relu(x[0], a.get("alpha", 0.01)),
     "Tanh": lambda x, a: torch.tanh(x[0]),
     "Sigmoid": lambda x, a: torch.sigmoid(x[0]),
     "Softplus": lambda x, a: F.softplus(x[0]),
+    "Greater": lambda x, a: x[0] > x[1],  # Greater and Where: softplus's threshold, as torch's exporter writes it
+    "Less": lambda x, a: x[0] < x[1],
+    "Where": lambda x, a: torch.where(x[0], x[1], x[2]),
 }
 
 
@@ -67,7 +76,9 @@ class OnnxGraph(torch.nn.Module):
                                                               device=device)
             else:
                 self.nodes.append((OPS[node.op_type], list(node.input), node.output[0], attrs))
-        self.input, self.output = graph.input[0].name, graph.output[0].name
+        # the observation: old files (IR 3) list the weights among the inputs too
+        self.input = next(i.name for i in graph.input if i.name not in self.values)
+        self.output = graph.output[0].name
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         values = {**self.values, self.input: x}
@@ -76,8 +87,9 @@ class OnnxGraph(torch.nn.Module):
         return values[self.output]
 
 
-def onnx_on_device(path: Path, device: str) -> tuple[OnnxGraph | None, str]:
-    """(the graph as torch ops, "") where OPS covers it, else (None, why not) for onnxruntime to run it."""
+def onnx_on_device(path: Path, device: str, session) -> tuple[OnnxGraph | None, str]:
+    """(the graph as torch ops, "") where OPS covers it and it answers a batch of observations as `session`
+    (onnxruntime's, run row by row) does, else (None, why not) for onnxruntime to run it."""
     try:
         import onnx
     except ImportError:
@@ -89,4 +101,27 @@ def onnx_on_device(path: Path, device: str) -> tuple[OnnxGraph | None, str]:
     if others:
         return None, f"its op{'s' if len(others) > 1 else ''} {', '.join(others)} {'are' if len(others) > 1 else 'is'}" \
                      " not among warpadv.policies.onnx_graph.OPS"
-    return OnnxGraph(graph, device), ""
+    on_device = OnnxGraph(graph, device)
+    batch = session.get_inputs()[0].shape[0]
+    x = torch.randn(3 * batch if isinstance(batch, int) else 3, session.get_inputs()[0].shape[-1],
+                    generator=torch.Generator().manual_seed(0))
+    expected = onnxruntime_runner(session)(x)
+    with torch.inference_mode():
+        y = on_device(x.to(device)).cpu()
+    if y.shape != expected.shape:
+        return None, f"its torch ops answer {len(x)} observations in shape {tuple(y.shape)}, not {tuple(expected.shape)}"
+    if not torch.allclose(y, expected, atol=1e-4, rtol=1e-4):
+        return None, f"its torch ops answer {len(x)} observations other than onnxruntime does"
+    return on_device, ""
+
+
+def onnxruntime_runner(session) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The session as a function of (N, D) torch observations, in chunks of the file's batch where it fixes one:
+    a host round trip per call."""
+    name, batch = session.get_inputs()[0].name, session.get_inputs()[0].shape[0]
+
+    def run(x: torch.Tensor) -> torch.Tensor:
+        chunks = x.cpu().split(batch) if isinstance(batch, int) else [x.cpu()]
+        return torch.cat([torch.from_numpy(session.run(None, {name: c.numpy()})[0]) for c in chunks]).to(x.device)
+
+    return run

@@ -26,7 +26,7 @@ from ..errors import UserError
 from ..simulation.config import EnvCfg, ObsCfg
 from .checkpoint import load_checkpoint, mlp_dims, require_checkpoint
 from .frozen import load_frozen_policy
-from .onnx_graph import onnx_on_device
+from .onnx_graph import onnx_on_device, onnxruntime_runner
 from .victim_spec import VictimSpec, resolve_spec
 
 NUM_ACTIONS = 12
@@ -47,11 +47,17 @@ def _onnx_session(path: Path):
         import onnxruntime
     except ImportError as e:
         raise UserError(f"--victim {path} is ONNX, which needs onnxruntime: pip install onnxruntime") from e
-    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    try:
+        session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime's own error types (invalid graph, no kernel for an op or dtype)
+        raise UserError(f"--victim {path}: onnxruntime cannot load it: {(str(e).splitlines() or [''])[0]}") from e
     if len(session.get_inputs()) != 1:
         names = [i.name for i in session.get_inputs()]
         raise UserError(f"--victim {path} has {len(names)} inputs {names}; warpadv feeds one observation tensor: "
                         "export the policy with a single (N, D) input")
+    if session.get_inputs()[0].type != "tensor(float)":
+        raise UserError(f"--victim {path} takes {session.get_inputs()[0].type} observations; warpadv feeds float32: "
+                        "export the policy in float32")
     return session
 
 
@@ -124,18 +130,12 @@ def check_victim(path: str | Path, spec: str | VictimSpec = "warpadv", obs: ObsC
 def _runner(victim: VictimFile, device: str) -> Callable[[torch.Tensor], torch.Tensor]:
     """The policy as a function of its own (N, D) input."""
     if victim.format == "onnx":
-        graph, why_not = onnx_on_device(victim.path, device)
+        session = _onnx_session(victim.path)
+        graph, why_not = onnx_on_device(victim.path, device, session)
         if graph is not None:
             return graph
         print(f"--victim {victim.path}: {why_not}, so onnxruntime runs it on the cpu, a host round trip per step")
-        session = _onnx_session(victim.path)
-        name, batch = session.get_inputs()[0].name, session.get_inputs()[0].shape[0]
-
-        def run_onnx(x: torch.Tensor) -> torch.Tensor:  # host round trip: see the module docstring
-            chunks = x.cpu().split(batch) if isinstance(batch, int) else [x.cpu()]
-            return torch.cat([torch.from_numpy(session.run(None, {name: c.numpy()})[0]) for c in chunks]).to(x.device)
-
-        return run_onnx
+        return onnxruntime_runner(session)
     if victim.format == "torchscript":
         return torch.jit.load(str(victim.path), map_location=device).eval()
     obs = TensorDict({"policy": torch.zeros(1, victim.width, device=device)}, batch_size=[1])
