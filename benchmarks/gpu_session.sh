@@ -35,7 +35,7 @@ bad() { echo "gpu_session.sh: $1" >&2; exit 2; }
 for knob in FIRST_PAPER_S SBS_ITERS ENV_DIV; do
   v=${!knob:-}; [ -z "$v" ] || [[ $v =~ ^[1-9][0-9]*$ ]] || bad "$knob=$v is not a whole number above 0: set it to seconds (or a count), or unset it"
 done
-[ -z "${DEADLINE_S:-}" ] || { [[ $DEADLINE_S =~ ^[0-9]+$ ]] && (( DEADLINE_S >= 120 )); } \
+[ -z "${DEADLINE_S:-}" ] || { [[ $DEADLINE_S =~ ^[1-9][0-9]*$ ]] && (( DEADLINE_S >= 120 )); } \
   || bad "DEADLINE_S=$DEADLINE_S is not a whole number of seconds from 120 on (each stage keeps a margin of up to 60 s): set it like DEADLINE_S=560, or unset it"
 [ -z "${PAPER_MIN:-}" ] || [[ $PAPER_MIN =~ ^[0-9]*\.?[0-9]+$ && $PAPER_MIN =~ [1-9] ]] || bad "PAPER_MIN=$PAPER_MIN is not a number of minutes above 0: set it like PAPER_MIN=8, or unset it for the call's deadline"
 for r in ${ROWS:-}; do
@@ -44,7 +44,7 @@ for r in ${ROWS:-}; do
 done
 for stage in "$@"; do case $stage in checks|sbs|paper|factors|eval|cache|pack) ;;
   *) bad "unknown stage '$stage': choose from checks sbs paper factors eval cache pack, one word each" ;; esac; done
-read -ra eval_policies <<< "${EVAL_POLICIES:-}"  # read splits without expanding globs
+read -rd '' -a eval_policies <<< "${EVAL_POLICIES:-}"  # every line's words, and no glob expanded
 if [[ " $* " == *" eval "* ]]; then
   (( ${#eval_policies[@]} % 2 == 0 )) || bad "EVAL_POLICIES has ${#eval_policies[@]} word(s): give name and checkpoint pairs, like EVAL_POLICIES=\"paper results/campaign/stage1/seed1/model_1999.pt\""
   for ((i = 1; i < ${#eval_policies[@]}; i += 2)); do

@@ -320,12 +320,14 @@ def test_a_report_without_sim_to_sim_leaves_its_rows_out(victim, tmp_path):
         report({"tiny_victim": victim}, tmp_path, budget=replace(TINY, sim2sim_trials=-1))
 
 
-def test_report_checks_every_file_first_and_saves_each_finished_policy(victim, tmp_path, monkeypatch):
+def test_report_checks_every_file_first_and_saves_each_finished_policy(victim, tmp_path, monkeypatch, capsys):
+    (tmp_path / "text.pt").write_text("not a checkpoint")
     for policies, adversary, says in (({"first": victim, "missing": tmp_path / "missing.pt"}, None, "missing.pt"),
-                                      ({"first": victim}, tmp_path / "nope.pt", "--adversary checkpoint .*nope.pt")):
+                                      ({"first": victim}, tmp_path / "nope.pt", "--adversary checkpoint .*nope.pt"),
+                                      ({"first": victim}, tmp_path / "text.pt", "--adversary .*text.pt")):
         with pytest.raises(UserError, match=says):
             report(policies, tmp_path, adversary, tiny=True)
-    assert not (tmp_path / "results.json").exists()  # both failed before any run
+    assert "[first]" not in capsys.readouterr().out  # each failed before the first metric ran
     tracked = []
 
     def cut_off_at_the_second(*args, **kwargs):

@@ -69,20 +69,29 @@ def test_every_op_matches_onnxruntime_at_any_batch(tmp_path: Path) -> None:
     assert written - {"Constant"} == set(OPS) - {"Identity", "Less"}  # the test covers the op set
 
 
-def test_attributes_and_weights_listed_as_inputs_as_other_tools_write_them(tmp_path: Path) -> None:
-    """Selu's alpha and gamma, a Clip without bounds, and an old file's weight listed before the observation."""
+def _hand_built(path: Path, nodes: list, weights: dict[str, np.ndarray], obs_shape: list, inputs: tuple = ()) -> Path:
+    """A graph as other tools write it: `inputs` (weights) listed before the observation, as old files do."""
     from onnx import TensorProto, helper, numpy_helper
 
-    weight = np.random.default_rng(0).normal(size=(12, NUM_OBS)).astype(np.float32) * 0.1
-    nodes = [helper.make_node("Gemm", ["obs", "W"], ["h"], transB=1),
-             helper.make_node("Selu", ["h"], ["s"], alpha=2.0, gamma=0.5),
-             helper.make_node("Clip", ["s"], ["actions"])]
-    graph = helper.make_graph(nodes, "mlp", [helper.make_tensor_value_info("W", TensorProto.FLOAT, [12, NUM_OBS]),
-                                             helper.make_tensor_value_info("obs", TensorProto.FLOAT, [1, NUM_OBS])],
-                              [helper.make_tensor_value_info("actions", TensorProto.FLOAT, [1, 12])],
-                              [numpy_helper.from_array(weight, "W")])
-    path = tmp_path / "old.onnx"
+    info = [helper.make_tensor_value_info(n, TensorProto.FLOAT, list(weights[n].shape)) for n in inputs]
+    info.append(helper.make_tensor_value_info("obs", TensorProto.FLOAT, obs_shape))
+    graph = helper.make_graph(nodes, "policy", info,
+                              [helper.make_tensor_value_info("actions", TensorProto.FLOAT, [obs_shape[0], 12])],
+                              [numpy_helper.from_array(w, n) for n, w in weights.items()])
     onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)], ir_version=7), str(path))
+    return path
+
+
+WEIGHT = np.random.default_rng(0).normal(size=(12, NUM_OBS)).astype(np.float32) * 0.1
+
+
+def test_attributes_and_weights_listed_as_inputs_as_other_tools_write_them(tmp_path: Path) -> None:
+    """Selu's alpha and gamma, a Clip without bounds, and an old file's weight listed before the observation."""
+    from onnx import helper
+
+    nodes = [helper.make_node("Gemm", ["obs", "W"], ["h"], transB=1),
+             helper.make_node("Selu", ["h"], ["s"], alpha=2.0, gamma=0.5), helper.make_node("Clip", ["s"], ["actions"])]
+    path = _hand_built(tmp_path / "old.onnx", nodes, {"W": WEIGHT}, [1, NUM_OBS], inputs=("W",))
     graph, why_not = _on_device(path)
     assert why_not == ""
     x = torch.randn(4, NUM_OBS)
@@ -90,17 +99,31 @@ def test_attributes_and_weights_listed_as_inputs_as_other_tools_write_them(tmp_p
         np.testing.assert_allclose(graph(x).numpy(), _onnxruntime(path, x), atol=1e-5, rtol=1e-5)
 
 
-def test_a_graph_that_ignores_the_batch_goes_to_onnxruntime(tmp_path: Path) -> None:
-    """An output that is a weight answers one row whatever the batch: the torch ops would broadcast it wrong."""
-    from onnx import TensorProto, helper, numpy_helper
+def test_a_graph_bound_to_its_batch_goes_to_onnxruntime(tmp_path: Path) -> None:
+    """An output that is a weight answers one row whatever the batch, and a bias shaped by a fixed batch of 4
+    fails on any other: onnxruntime runs both, in chunks of their batch, the last one padded."""
+    from onnx import helper
 
-    graph = helper.make_graph([helper.make_node("Identity", ["B"], ["actions"])], "fixed",
-                              [helper.make_tensor_value_info("obs", TensorProto.FLOAT, [1, NUM_OBS])],
-                              [helper.make_tensor_value_info("actions", TensorProto.FLOAT, [1, 12])],
-                              [numpy_helper.from_array(np.ones((1, 12), np.float32), "B")])
-    path = tmp_path / "fixed.onnx"
-    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)], ir_version=7), str(path))
-    assert _on_device(path) == (None, "its torch ops answer 3 observations in shape (1, 12), not (3, 12)")
+    constant = _hand_built(tmp_path / "constant.onnx", [helper.make_node("Identity", ["B"], ["actions"])],
+                           {"B": np.ones((1, 12), np.float32)}, [1, NUM_OBS])
+    assert _on_device(constant) == (None, "its torch ops answer 3 observations in shape (1, 12), not (3, 12)")
+    bias = np.arange(48, dtype=np.float32).reshape(4, 12)
+    gemm = helper.make_node("Gemm", ["obs", "W", "C"], ["actions"], transB=1)
+    batch_bound = _hand_built(tmp_path / "batch4.onnx", [gemm], {"W": WEIGHT, "C": bias}, [4, NUM_OBS])
+    graph, why_not = _on_device(batch_bound)
+    assert graph is None and why_not.startswith("its torch ops fail on 12 observations (")
+    x = torch.randn(6, NUM_OBS)  # a chunk of 4, and one of 2 padded to 4
+    expected = x @ torch.from_numpy(WEIGHT).T + torch.from_numpy(bias)[[0, 1, 2, 3, 0, 1]]
+    torch.testing.assert_close(_runner(check_victim(batch_bound), "cpu")(x), expected, atol=1e-5, rtol=1e-5)
+
+
+def test_an_observation_without_a_batch_axis_fails_in_one_line(tmp_path: Path) -> None:
+    from onnx import helper
+
+    path = _hand_built(tmp_path / "flat.onnx", [helper.make_node("MatMul", ["W", "obs"], ["actions"])],
+                       {"W": WEIGHT}, [NUM_OBS])
+    with pytest.raises(UserError, match=r"takes observations of shape \[235\]; warpadv feeds \(N, D\)"):
+        check_victim(path)
 
 
 def test_a_float64_file_fails_in_one_line(tmp_path: Path) -> None:

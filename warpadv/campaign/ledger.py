@@ -180,11 +180,12 @@ SPEED_FLAGS = {"--ppo.cuda-graph", "--ppo.no-cuda-graph", "--ppo.tf32", "--ppo.n
 
 def _experiment(args: list[str]) -> list[str]:
     """args less --time-limit-min, which bounds one call, --iterations, which a later call may raise, and
-    SPEED_FLAGS, in either spelling tyro takes (--ppo.cuda_graph too)."""
+    SPEED_FLAGS, in either spelling tyro takes (--time_limit_min and --ppo.cuda_graph too)."""
     skip = {"--time-limit-min", "--iterations"}
-    flag_at = {i for i, a in enumerate(args) if a in skip}
+    names = [a.split("=")[0].replace("_", "-") for a in args]
+    flag_at = {i for i, a in enumerate(args) if names[i] in skip and "=" not in a}
     return [a for i, a in enumerate(args) if i not in flag_at and i - 1 not in flag_at
-            and a.replace("_", "-") not in SPEED_FLAGS and not a.startswith(tuple(f + "=" for f in skip))]
+            and names[i] not in SPEED_FLAGS | skip]
 
 
 def start_iteration(task) -> int:

@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 
 from ..errors import UserError
 from ..kernels.terminations import TERMINATION_TERMS
-from ..policies.checkpoint import require_checkpoint
+from ..policies.checkpoint import load_checkpoint
 from ..policies.export import export_policy
 from ..policies.victim import VictimFile, check_victim
 from ..policies.victim_spec import resolve_spec
@@ -231,7 +231,7 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     # every file checked before the first env is built: a bad last one would otherwise fail after the others ran
     victims = {name: check_victim(path, victim_spec) for name, path in policies.items()}
     if adversary is not None:
-        require_checkpoint(adversary, "--adversary")
+        load_checkpoint(adversary, "--adversary")  # there, and an rsl-rl checkpoint
     results = {}
     for name, path in policies.items():
         victim = victims[name]

@@ -99,29 +99,43 @@ def onnx_on_device(path: Path, device: str, session) -> tuple[OnnxGraph | None, 
     others = sorted({"Constant (not a value tensor)" if n.op_type == "Constant" else n.op_type for n in graph.node
                      if n.op_type not in OPS and not (n.op_type == "Constant" and n.attribute[0].name == "value")})
     if others:
-        return None, f"its op{'s' if len(others) > 1 else ''} {', '.join(others)} {'are' if len(others) > 1 else 'is'}" \
-                     " not among warpadv.policies.onnx_graph.OPS"
+        ops = f"ops {', '.join(others)} are" if len(others) > 1 else f"op {others[0]} is"
+        return None, f"its {ops} not among warpadv.policies.onnx_graph.OPS"
     on_device = OnnxGraph(graph, device)
     batch = session.get_inputs()[0].shape[0]
     x = torch.randn(3 * batch if isinstance(batch, int) else 3, session.get_inputs()[0].shape[-1],
                     generator=torch.Generator().manual_seed(0))
     expected = onnxruntime_runner(session)(x)
-    with torch.inference_mode():
-        y = on_device(x.to(device)).cpu()
+    precision = torch.backends.cuda.matmul.fp32_precision  # TF32 (FastPPO's --ppo.tf32) would miss the tolerance
+    try:
+        torch.backends.cuda.matmul.fp32_precision = "ieee"
+        with torch.inference_mode():
+            y = on_device(x.to(device)).cpu()
+    except (RuntimeError, KeyError, TypeError, ValueError) as error:  # e.g. a weight shaped by the batch
+        return None, f"its torch ops fail on {len(x)} observations ({(str(error).splitlines() or [''])[0]})"
+    finally:
+        torch.backends.cuda.matmul.fp32_precision = precision
     if y.shape != expected.shape:
-        return None, f"its torch ops answer {len(x)} observations in shape {tuple(y.shape)}, not {tuple(expected.shape)}"
+        return None, f"its torch ops answer {len(x)} observations in shape {tuple(y.shape)}, " \
+                     f"not {tuple(expected.shape)}"
     if not torch.allclose(y, expected, atol=1e-4, rtol=1e-4):
         return None, f"its torch ops answer {len(x)} observations other than onnxruntime does"
     return on_device, ""
 
 
 def onnxruntime_runner(session) -> Callable[[torch.Tensor], torch.Tensor]:
-    """The session as a function of (N, D) torch observations, in chunks of the file's batch where it fixes one:
-    a host round trip per call."""
+    """The session as a function of (N, D) torch observations, in chunks of the file's batch where it fixes one
+    (the last one padded with zeros): a host round trip per call."""
     name, batch = session.get_inputs()[0].name, session.get_inputs()[0].shape[0]
+
+    def answer(chunk: torch.Tensor) -> torch.Tensor:
+        rows = len(chunk)
+        if isinstance(batch, int) and rows < batch:
+            chunk = torch.cat([chunk, chunk.new_zeros(batch - rows, chunk.shape[1])])
+        return torch.from_numpy(session.run(None, {name: chunk.numpy()})[0])[:rows]
 
     def run(x: torch.Tensor) -> torch.Tensor:
         chunks = x.cpu().split(batch) if isinstance(batch, int) else [x.cpu()]
-        return torch.cat([torch.from_numpy(session.run(None, {name: c.numpy()})[0]) for c in chunks]).to(x.device)
+        return torch.cat([answer(c) for c in chunks]).to(x.device)
 
     return run

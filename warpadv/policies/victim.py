@@ -55,6 +55,9 @@ def _onnx_session(path: Path):
         names = [i.name for i in session.get_inputs()]
         raise UserError(f"--victim {path} has {len(names)} inputs {names}; warpadv feeds one observation tensor: "
                         "export the policy with a single (N, D) input")
+    if len(session.get_inputs()[0].shape) != 2:
+        raise UserError(f"--victim {path} takes observations of shape {session.get_inputs()[0].shape}; warpadv feeds "
+                        "(N, D): export the policy with a batch axis")
     if session.get_inputs()[0].type != "tensor(float)":
         raise UserError(f"--victim {path} takes {session.get_inputs()[0].type} observations; warpadv feeds float32: "
                         "export the policy in float32")
