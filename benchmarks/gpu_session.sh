@@ -134,14 +134,21 @@ PY
     grep -A14 "^device:" "$L/factors.log" ;;
   eval)
     rm -rf "$W/report"  # a warm machine keeps /tmp/gpu: no earlier call's report comes back as this one's
-    if [ ${#eval_policies[@]} -eq 0 ]; then  # every root's newest Stage I of seed 1, and the shipped walker
-      for root in results/campaign*; do
-        ckpt=$(ls "$root"/stage1/seed1/model_*.pt 2>/dev/null | sort -V | tail -1)
-        [ -n "$ckpt" ] || { echo "eval: $root has no Stage I checkpoint yet"; continue; }
-        grep -qs '"finished": true' "$root/stage1/seed1/progress.json" || echo "eval: $root's Stage I is not finished"
-        eval_policies+=("$(basename "$root")_stage1" "$ckpt")
-      done
-      eval_policies+=(shipped_tuned assets/policies/locomotion.pt)
+    if [ ${#eval_policies[@]} -eq 0 ]; then  # every root's newest Stage I of seed 1 (its ledger's), the shipped walker
+      mapfile -t eval_policies < <(python3 - results/campaign* <<'PY'
+import sys
+from pathlib import Path
+from warpadv.campaign.ledger import ledger
+for root in map(Path, sys.argv[1:]):
+    stage1 = [e for e in ledger(root) if e["run"] == "stage1" and e["seed"] == 1 and e["checkpoint"]]
+    if not stage1:
+        print(f"eval: {root} has no Stage I checkpoint yet", file=sys.stderr)
+    for e in stage1:
+        print(f"eval: {root}'s Stage I is {'' if e['finished'] else 'not '}finished", file=sys.stderr)
+        print(f"{root.name}_stage1\n{root / e['checkpoint']}")
+print("shipped_tuned\nassets/policies/locomotion.pt")
+PY
+      )
     fi
     echo "eval: ${eval_policies[*]}"
     timeout "$(left 30)" python3 scripts/evaluate.py report --policies "${eval_policies[@]}" --device "$DEVICE" \
