@@ -59,6 +59,11 @@ OPS: dict[str, Op] = {
 }
 
 
+def _is_weight(node) -> bool:
+    """A Constant as exporters write it (one "value" tensor): a weight from the start, not an op to run."""
+    return node.op_type == "Constant" and [a.name for a in node.attribute] == ["value"]
+
+
 class OnnxGraph(torch.nn.Module):
     """The graph's nodes in file order (ONNX stores them topologically sorted), its weights on `device`."""
 
@@ -71,7 +76,7 @@ class OnnxGraph(torch.nn.Module):
         self.nodes = []
         for node in graph.node:
             attrs = {a.name: helper.get_attribute_value(a) for a in node.attribute}
-            if node.op_type == "Constant":  # a weight written as a node: a value from the start
+            if _is_weight(node):
                 self.values[node.output[0]] = torch.as_tensor(numpy_helper.to_array(attrs["value"]).copy(),
                                                               device=device)
             else:
@@ -95,9 +100,8 @@ def onnx_on_device(path: Path, device: str, session) -> tuple[OnnxGraph | None, 
     except ImportError:
         return None, "the onnx package is missing (pip install onnx)"
     graph = onnx.load(str(path)).graph
-    # a Constant as exporters write it (a "value" tensor) is a weight; one in another form is another op
     others = sorted({"Constant (not a value tensor)" if n.op_type == "Constant" else n.op_type for n in graph.node
-                     if n.op_type not in OPS and not (n.op_type == "Constant" and n.attribute[0].name == "value")})
+                     if n.op_type not in OPS and not _is_weight(n)})
     if others:
         ops = f"ops {', '.join(others)} are" if len(others) > 1 else f"op {others[0]} is"
         return None, f"its {ops} not among warpadv.policies.onnx_graph.OPS"
