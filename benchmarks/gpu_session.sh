@@ -28,7 +28,8 @@
 #   cache    Warp's kernel cache into $OUT; join it as `cat warpcache.tgz.part* > .warpcache.tgz` (git-ignored, 10 MB
 #            for the 31 MB cache) and carry .warpcache.tgz with the last kit part: a new machine then skips the compile
 #   pack     (on exit) logs into one tar; the campaign's stage folders changed in this call, tidied (curves.csv,
-#            the newest checkpoint), without event files, into parts of 15 MB
+#            the newest checkpoint), without event files, and each paper row's console log as
+#            ROOT/console/<UTC start>_<table>_<row>_<seed>.log.gz, into parts of 15 MB
 set -uo pipefail
 # Bad knobs stop here, in one line, before the kit or a compile is spent on them.
 bad() { echo "gpu_session.sh: $1" >&2; exit 2; }
@@ -58,14 +59,17 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}; W=/tmp/gpu; mkdir -p "$OUT" "$W"
 ROOT=${ROOT:-results/campaign}; DEVICE=${DEVICE:-cuda}  # DEVICE=cpu: a dry run here
 if [ -f .warpcache.tgz ] && [ ! -d ~/.cache/warp ]; then mkdir -p ~/.cache && tar -xzf .warpcache.tgz -C ~/.cache; fi
-L=$W/logs; rm -rf "$L"; mkdir -p "$L"; touch "$W/start"  # this call's logs; pack returns what changed after it
+L=$W/logs; rm -rf "$L" "$W/console_logs"; mkdir -p "$L"; touch "$W/start"  # this call's logs; pack returns what changed after it
 END=$((SECONDS + ${DEADLINE_S:-560}))
 left() { local s=$(( END - SECONDS - ${1:-0} )); echo $(( s > 1 ? s : 1 )); }  # to the deadline, less a margin (timeout 0 is none)
 pack() {
   for root in results/campaign*; do python3 scripts/paper.py tidy --root "$root" > /dev/null 2>&1; done
+  # each paper row's console log, compressed, into its root: committed with the checkpoints it made
+  while read -r log dest; do [ -f "$log" ] && mkdir -p "$(dirname "$dest")" && gzip -9c "$log" > "$dest"; done < "$W/console_logs" 2>/dev/null
+  rm -f "$W/console_logs"
   cp "$L"/* "$OUT"/ 2>/dev/null
-  find "$OUT" -maxdepth 1 -type f \( -name '*.log' -o -name '*.json' -o -name '*.jsonl' -o -name '*.txt' \) \
-    -print0 | tar -czf "$OUT/logs.tgz" --null -T - --transform 's|.*/||' --remove-files
+  (cd "$OUT" && find . -maxdepth 1 -type f \( -name '*.log' -o -name '*.json' -o -name '*.jsonl' -o -name '*.txt' \) \
+    -printf '%P\0' | tar -czf logs.tgz --null -T - --remove-files)
   changed=$(find results/campaign* -newer "$W/start" -type f ! -name 'events.out.tfevents.*' ! -name .lock \
     ! -path '*/git/*' 2>/dev/null)
   [ -n "$changed" ] && tar -cf - $changed | split -b 15M -d - "$OUT/campaign.tar.part"
@@ -122,9 +126,10 @@ PY
     touch "$W/paper_called"
     minutes=${PAPER_MIN:-$(python3 -c "print(max(($(left) - 150) / 60, 0.5))")}  # startup and one chunk's slack
     for r in ${ROWS:-table5:baseline:1}; do
-      IFS=: read -r table row seed root <<< "$r"; root=${root:-$ROOT}
+      IFS=: read -r table row seed root <<< "$r"; root=${root:-$ROOT}; log=$L/$(basename "$root")_${table}_${row}_$seed.log
+      echo "$log $root/console/$(date -u +%Y-%m-%dT%H%M)_${table}_${row}_$seed.log.gz" >> "$W/console_logs"
       timeout "$(left 20)" python3 scripts/paper.py "$table" "$row" --root "$root" --device "$DEVICE" --seed "$seed" \
-        --time-limit-min "$minutes" ${PAPER_FLAGS:-} > "$L/$(basename "$root")_${table}_${row}_$seed.log" 2>&1 &
+        --time-limit-min "$minutes" ${PAPER_FLAGS:-} > "$log" 2>&1 &
     done; wait
     for root in results/campaign*; do python3 scripts/paper.py status --root "$root" | tail -8; done ;;
   factors)
