@@ -7,6 +7,7 @@
     python scripts/paper.py status [--root DIR]      # the campaign's ledger: every run, and ROOT/ledger.json
     python scripts/paper.py results [--root DIR]     # Table IV from the adversaries' curves, mean ± std over seeds
     python scripts/paper.py tidy [--root DIR]        # curves.csv and the newest checkpoint only, after a killed chunk
+    python scripts/paper.py victim --report RESULTS_JSON --policy NAME [--root DIR]   # judge Stage I as the victim
 
 table5 rows: baseline (Stage I), shi, no_privileged, no_rnd, no_stochastic, ours. table4 rows
 (force-only adversaries): full, no_air_time, no_thigh_shank_contact, no_contact_forces, and Fig. 2's
@@ -30,7 +31,8 @@ from warpadv.campaign import experiments, ledger
 from warpadv.errors import UserError, run_cli
 
 USAGE = ("usage: paper.py {table5,table4,memory} ROW [--stage all|attack|finetune] [--root DIR] "
-         "[--reward-weights paper|tuned] [flags] | paper.py fig2 ... | paper.py status | paper.py results")
+         "[--reward-weights paper|tuned] [flags] | paper.py fig2 ... | paper.py status | paper.py results | "
+         "paper.py victim ...")
 
 
 def fig2(log_dirs: Annotated[tuple[str, ...], tyro.conf.Positional] = (), root: str = "logs/paper",
@@ -68,6 +70,12 @@ def tidy(root: str = "logs/paper") -> None:
         print(f"tidied {run}")
 
 
+def victim(report: str, policy: str, root: str = "logs/paper") -> None:
+    """Judge the root's Stage I as the victim of its later rows, by the row --policy of an `evaluate.py report`
+    of it (--report: its results.json), and record the verdict in ROOT/campaign.json."""
+    print(ledger.victim_line(experiments.judge_victim(_campaign_root(root), report, policy)))
+
+
 def _pop_option(args: list[str], name: str, default: str | None) -> str | None:
     """Remove `name VALUE` or `name=VALUE` from args and return the value (the last one given wins)."""
     value = default
@@ -89,7 +97,7 @@ def main(argv: list[str]) -> int:
     if argv[:1] in (["-h"], ["--help"]):
         print(__doc__)
         return 0
-    commands = {"fig2": fig2, "status": status, "results": results, "tidy": tidy}
+    commands = {"fig2": fig2, "status": status, "results": results, "tidy": tidy, "victim": victim}
     if argv[:1] and argv[0] in commands:
         return run_cli(lambda: tyro.cli(commands[argv[0]], args=argv[1:]))
     if len(argv) < 2 or argv[1].startswith("-"):

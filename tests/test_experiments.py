@@ -264,3 +264,41 @@ def test_seeds_train_apart_and_the_tables_give_mean_and_std(root: Path, table4: 
     assert {("stage1", 1), ("adversary/force_full", 1), ("adversary/force_full", 2), ("finetune/ours", 1)} <= runs
     assert "| adversary/force_full | 2 | paper | 2 / 2 | cpu |" in result.stdout  # the set each run inherited
     assert all(e["checkpoint"] and e["env_steps_per_s"] > 0 and e["chunks"] for e in entries)
+
+
+def test_stage1_is_judged_as_the_victim_and_a_rejected_one_stops_the_later_rows(root: Path, tmp_path: Path) -> None:
+    """`paper.py victim` holds the root's Stage I to issue 19's bar (clean fall rate ≤ 0.10, v_xy ≤ 0.20 m/s, both
+    inclusive) by a report's row, records the verdict beside the reward set, shows it in the ledger, and a rejected
+    Stage I stops the rows that would attack it, unless --victim names another."""
+    import shutil
+
+    shutil.copytree(root / "stage1", tmp_path / "stage1")
+    shutil.copy(root / "campaign.json", tmp_path)
+    report = tmp_path / "results.json"
+
+    def judged(fall_rate: float, lin_vel_error: float) -> dict:
+        report.write_text(json.dumps({"budget": {"num_envs": 48}, "device": "cpu", "results": {"walker": {
+            "attack_clean": {"fall_rate": fall_rate}, "tracking": {"lin_vel_error_mean": lin_vel_error}}}}))
+        return experiments.judge_victim(tmp_path, report, "walker")
+
+    checkpoint = _summary(experiments.stage1_dir(tmp_path))["checkpoint"]
+    verdict = judged(0.10, 0.20)
+    assert verdict["accepted"] and verdict["checkpoint"] == checkpoint and verdict["num_envs"] == 48
+    assert json.loads((tmp_path / "campaign.json").read_text())["reward_weights"] == "paper"  # kept beside it
+    [stage1] = [e for e in ledger.ledger(tmp_path) if e["run"] == "stage1"]
+    assert stage1["victim"] == verdict
+    assert f"victim: {checkpoint} is the campaign's victim: clean fall rate 0.100" in ledger.status_table([stage1])
+    args = experiments.stage_args("table5", "ours", "attack", tmp_path, SMOKE)
+    assert args[args.index("--victim") + 1] == checkpoint
+    assert not judged(0.05, 0.25)["accepted"] and not judged(0.11, 0.1)["accepted"]
+    with pytest.raises(UserError, match="is not the campaign's victim: clean fall rate 0.110.*results/campaign-tuned"):
+        experiments.stage_args("table5", "ours", "attack", tmp_path, SMOKE)
+    args = experiments.stage_args("table5", "ours", "attack", tmp_path, (*SMOKE, "--victim", "other.pt"))
+    assert args[args.index("--victim") + 1] == "other.pt"
+    with pytest.raises(UserError, match="--policy nobody is not in .*choose one of walker"):
+        experiments.judge_victim(tmp_path, report, "nobody")
+    result = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "victim", "--root", str(tmp_path),
+                             "--report", str(tmp_path / "none.json"), "--policy", "walker"],
+                            capture_output=True, text=True, cwd=ROOT)
+    assert result.returncode != 0 and result.stderr.strip().splitlines()[-1].endswith(
+        "none.json is no file: give the results.json that `evaluate.py report` wrote"), result.stderr[-2000:]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import shlex
 import statistics
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +33,9 @@ VICTIM_SEED = 1
 """The seed of the Stage I that every row attacks and finetunes (the tasks' default --seed)."""
 DEFAULT_REWARDS = "paper"
 """A new root's reward set: Table II's, which the paper trains every stage under."""
+VICTIM_BOUNDS = {"fall_rate": 0.10, "lin_vel_error": 0.20}
+"""The bar a root's Stage I must pass, unattacked, to be the victim its later rows attack and finetune: falls per
+finished episode and the v_xy tracking error [m/s] of an `evaluate.py report` (else the tuned walker's root)."""
 MEMORY_HISTORY = "history:16"
 """The memory rows' history: 16 steps (0.32 s at 50 Hz) span a trot's swing, the air time the adversary is denied."""
 
@@ -138,7 +142,7 @@ def reward_set(root: Path, asked: str | None = None) -> str:
         raise UserError(f"--reward-weights must be one of {', '.join(REWARD_SETS)}, got '{asked}'")
     record = Path(root) / "campaign.json"
     if record.is_file():
-        recorded = json.loads(record.read_text())["reward_weights"]
+        recorded = ledger.read_campaign(root)["reward_weights"]
         if asked is not None and asked != recorded:
             raise UserError(f"{root} trains every stage with --reward-weights {recorded}, not {asked}: drop "
                             f"--reward-weights, or start a campaign with another --root")
@@ -147,6 +151,35 @@ def reward_set(root: Path, asked: str | None = None) -> str:
     record.parent.mkdir(parents=True, exist_ok=True)
     record.write_text(json.dumps({"reward_weights": chosen}, indent=2) + "\n")
     return chosen
+
+
+def judge_victim(root: str | Path, report: str | Path, policy: str) -> dict:
+    """Judge the root's finished Stage I (seed 1) by the row `policy` of an `evaluate.py report` of it (its
+    results.json): its clean fall rate and v_xy error against VICTIM_BOUNDS. The verdict goes into
+    ROOT/campaign.json, where the ledger shows it and a rejected victim stops the root's later rows."""
+    root, report = Path(root), Path(report)
+    stage1 = stage1_dir(root)
+    if not ledger.finished(stage1):
+        raise UserError(f"{stage1} holds no finished Stage I: train it (`paper.py table5 baseline --root {root}`) "
+                        "and evaluate it before judging it")
+    if not report.is_file():
+        raise UserError(f"--report {report} is no file: give the results.json that `evaluate.py report` wrote")
+    evaluated = json.loads(report.read_text())
+    if policy not in evaluated.get("results", {}):
+        names = ", ".join(evaluated.get("results", {}))
+        raise UserError(f"--policy {policy} is not in {report}: choose one of {names}")
+    metrics = evaluated["results"][policy]
+    if "attack_clean" not in metrics or "tracking" not in metrics:
+        raise UserError(f"{report} has no clean attack or tracking row for {policy}: rerun the report to its end")
+    fall_rate, lin = metrics["attack_clean"]["fall_rate"], metrics["tracking"]["lin_vel_error_mean"]
+    verdict = {"checkpoint": _checkpoint(stage1), "accepted": fall_rate <= VICTIM_BOUNDS["fall_rate"]
+               and lin <= VICTIM_BOUNDS["lin_vel_error"], "fall_rate": fall_rate, "lin_vel_error": lin,
+               "bounds": VICTIM_BOUNDS, "num_envs": evaluated["budget"]["num_envs"],
+               "device": evaluated.get("device", "not recorded"), "date": time.strftime("%Y-%m-%d", time.gmtime()),
+               "report": str(report)}
+    record = root / "campaign.json"
+    record.write_text(json.dumps({**ledger.read_campaign(root), "victim": verdict}, indent=2) + "\n")
+    return verdict
 
 
 def _checkpoint(log_dir: Path) -> str | None:
@@ -170,6 +203,12 @@ def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "fi
     if not _has(flags, "--victim") and stage1.is_dir() and not ledger.finished(stage1):  # none: the shipped one
         raise UserError(f"Stage I under {stage1} is not finished: run `python scripts/paper.py table5 baseline "
                         f"--root {root}` until it finishes, or pass --victim")
+    verdict = ledger.read_campaign(root).get("victim")
+    # the verdict judged one checkpoint: a Stage I extended since is unjudged
+    rejected = verdict and not verdict["accepted"] and verdict["checkpoint"] == _checkpoint(stage1)
+    if not _has(flags, "--victim") and rejected:
+        raise UserError(f"{ledger.victim_line(verdict)}: run the later rows in a root of the tuned set "
+                        "(--root results/campaign-tuned), or pass --victim")
     victim = [] if _has(flags, "--victim") else ["--victim", c] if (c := _checkpoint(stage1)) else []
     adversary = ADVERSARIES[r.adversary]
     adv_dir = adversary_dir(root, r.adversary, seed)

@@ -98,10 +98,18 @@ def tail_mean(log_dir: Path, column: str) -> float | None:
     return statistics.mean(values) if values else None
 
 
+def read_campaign(root: str | Path) -> dict:
+    """ROOT/campaign.json: the root's reward set and, once judged, its victim verdict ({} before the first command)."""
+    path = Path(root) / "campaign.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
 def ledger(root: str | Path) -> list[dict]:
     """One entry per run under root: row folder, seed, iterations done and target, the chunks' devices and
-    dates, the newest checkpoint, its metrics, and env-steps/s."""
+    dates, the newest checkpoint, its metrics, and env-steps/s; Stage I of seed 1 adds the root's victim verdict
+    (None before one)."""
     root = Path(root)
+    verdict = read_campaign(root).get("victim")
     entries = []
     for run in _runs(root):
         progress = read_progress(run)
@@ -130,6 +138,7 @@ def ledger(root: str | Path) -> list[dict]:
             "lin_vel_error": tail_mean(run, "lin_vel_error"),
             "env_steps_per_s": statistics.mean(c["env_steps_per_s"] for c in chunks) if chunks else None,
             "chunks": chunks,
+            **({"victim": verdict} if run == root / "stage1" / "seed1" else {}),
         })
     return entries
 
@@ -148,7 +157,16 @@ def status_table(entries: list[dict]) -> str:
                      f"{', '.join(e['dates']) or '–'} | {_fmt(e['count_per_step'])} | {_fmt(e['episode_metric'])} | "
                      f"{_fmt(e['terrain_level'])} | {_fmt(e['lin_vel_error'])} | {_fmt(e['env_steps_per_s'])} | "
                      f"{e['checkpoint'] or '–'} |")
+    lines += [f"\nvictim: {victim_line(e['victim'])}" for e in entries if e.get("victim")]
     return "\n".join(lines)
+
+
+def victim_line(v: dict) -> str:
+    """A victim verdict in words: which checkpoint, taken or not, and the numbers it was judged by."""
+    return (f"{v['checkpoint']} {'is' if v['accepted'] else 'is not'} the campaign's victim: clean fall rate "
+            f"{v['fall_rate']:.3f} (at most {v['bounds']['fall_rate']}), v_xy error {v['lin_vel_error']:.3f} m/s "
+            f"(at most {v['bounds']['lin_vel_error']}), {v['num_envs']} envs, {v['device']}, {v['date']} "
+            f"({v['report']})")
 
 
 def write_ledger(root: str | Path, entries: list[dict]) -> Path:
