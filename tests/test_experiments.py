@@ -195,6 +195,7 @@ def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch
     assert (third["start_iteration"], third["iterations"]) == (5, 3) and Path(third["checkpoint"]).name == "model_7.pt"
     progress = json.loads((log_dir / "progress.json").read_text())
     assert (progress["first"], progress["done"], progress["finished"]) == (0, 8, True)
+    assert [c["setup_s"] > 0 for c in progress["chunks"]] == [True]  # the killed calls wrote no chunk record
     assert ledger.read_curves(log_dir, "count_per_step")[0] == list(range(8))  # every chunk's curve, merged
 
 

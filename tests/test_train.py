@@ -39,6 +39,7 @@ def test_locomotion_summary(victim: dict) -> None:
     assert victim["task"] == "locomotion" and victim["device"] == "cpu" and victim["num_envs"] == 4
     assert victim["obs_dims"] == {"policy": 235, "critic": 259} and victim["action_dim"] == 12
     assert victim["iterations"] == 2 and victim["env_steps_per_s"] > 0
+    assert victim["setup_s"] > 0  # the env build before the first iteration, apart from the training wall time
     assert victim["mean_episode_length"] > 0 and victim["termination_mode"] == "hard"
     ckpt = Path(victim["checkpoint"])
     assert ckpt.is_file() and (ckpt.parent / "task.json").is_file()

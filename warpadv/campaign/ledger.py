@@ -273,7 +273,8 @@ def train_stage(args: list[str]) -> dict:
             "date": time.strftime("%Y-%m-%d", time.gmtime()), "device_name": summary["device_name"],
             "start_iteration": summary["start_iteration"], "iterations": summary["iterations"],
             "num_envs": summary["num_envs"], "env_steps_per_s": round(summary["env_steps_per_s"]),
-            "wall_time_s": round(summary["wall_time_s"], 1), "stop_reason": reason,
+            "wall_time_s": round(summary["wall_time_s"], 1), "setup_s": round(summary["setup_s"], 1),
+            "stop_reason": reason,
             "plateau_iteration": summary.get("plateau_iteration"), "command": summary["command"]})
         (log_dir / "progress.json").write_text(json.dumps(progress, indent=1))
         tidy_run(log_dir)

@@ -88,6 +88,7 @@ def train(task) -> dict:
 
     Under torchrun (WORLD_SIZE > 1) each rank steps its own worlds on cuda:LOCAL_RANK with seed + RANK,
     rsl-rl-lib all-reduces the gradients over NCCL, and only rank 0 writes logs and checkpoints."""
+    entered = time.time()
     rank, world_size = int(os.getenv("RANK", "0")), int(os.getenv("WORLD_SIZE", "1"))
     if world_size > 1:
         if not torch.cuda.is_available():
@@ -118,6 +119,8 @@ def train(task) -> dict:
     task.prepare_runner(runner)
     start_it = runner.current_learning_iteration
     start = time.time()
+    print(f"setup: {start - entered:.1f} s (env build with its kernels' compile or cache load, runner"
+          f"{', resume' if task.resume else ''})")
     done, stop_reason = _learn(runner, task, start)
     wall = time.time() - start
     if stop_reason is not None:
@@ -141,6 +144,7 @@ def train(task) -> dict:
         "action_dim": env.num_actions,
         "env_steps_per_s": num_envs * task.ppo.num_steps_per_env * done / max(wall, 1e-9),
         "wall_time_s": wall,
+        "setup_s": start - entered,
         "mean_reward": statistics.mean(rewards) if rewards else None,
         "mean_episode_length": statistics.mean(lengths) if lengths else None,
         "checkpoint": str(checkpoint),
