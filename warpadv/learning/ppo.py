@@ -97,6 +97,7 @@ class FastPPO(PPO):
         self._use_device_steps()
         self._batch: RolloutStorage.Batch | None = None
         self._batch_buffers: list[torch.Tensor] = []
+        self._side_stream: torch.cuda.Stream | None = None
         self._reset_graph()
 
     def _models(self) -> tuple[nn.Module, ...]:
@@ -180,20 +181,23 @@ class FastPPO(PPO):
 
     def _graphed_step(self) -> torch.Tensor:
         """The minibatch step as one CUDA graph, captured after a few eager steps on real minibatches."""
+        # One side stream for every warmup and the capture: autograd keeps each parameter's AccumulateGrad node,
+        # with the stream it was made on, so a new stream per step made torch warn of a syncing stream mismatch.
+        if self._side_stream is None:
+            self._side_stream = torch.cuda.Stream()
         if self._graph is None and self._warmup_steps_left > 0:
             self._warmup_steps_left -= 1
-            side = torch.cuda.Stream()
-            side.wait_stream(torch.cuda.current_stream())
-            with torch.cuda.stream(side):
+            self._side_stream.wait_stream(torch.cuda.current_stream())
+            with torch.cuda.stream(self._side_stream):
                 losses = self._minibatch_step(self._batch)
-            torch.cuda.current_stream().wait_stream(side)
+            torch.cuda.current_stream().wait_stream(self._side_stream)
             return losses
         if self._graph is None:
             self.optimizer.zero_grad(set_to_none=True)  # the graph's backward allocates (and owns) the grads
             if self.rnd:
                 self.rnd.optimizer.zero_grad(set_to_none=True)
             self._graph = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(self._graph):
+            with torch.cuda.graph(self._graph, stream=self._side_stream):
                 self._graph_losses = self._minibatch_step(self._batch)
         self._graph.replay()
         return self._graph_losses
