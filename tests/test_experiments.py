@@ -41,9 +41,17 @@ def table4(root: Path) -> dict[str, list[dict]]:
             for name in experiments.TABLES["table4"]}
 
 
+def _moments(checkpoint: str | Path) -> int:
+    """How many parameters' Adam moments a checkpoint holds."""
+    import torch
+
+    return len(torch.load(checkpoint, map_location="cpu", weights_only=False)["optimizer_state_dict"]["state"])
+
+
 def test_baseline_is_stage1(root: Path) -> None:
     summary = _summary(experiments.stage1_dir(root))
     assert summary["task"] == "locomotion" and Path(summary["checkpoint"]).is_file()
+    assert _moments(summary["checkpoint"]) > 0  # a finished Stage I keeps its Adam moments: Stage III goes on with them
 
 
 # row: (adversary input, RND input or None, finetune termination mode)
@@ -149,6 +157,8 @@ def test_a_stage_cut_by_the_time_limit_resumes_for_the_rest(root: Path, tmp_path
              "--ppo.save-interval", "3", "--time-limit-min", "0")
     [first] = experiments.run("table4", "full", "attack", tmp_path, flags)
     log_dir = experiments.adversary_dir(tmp_path, "force_full")
+    assert _moments(first["checkpoint"]) == 0  # finished: its Adam moments dropped
+    assert not ledger.drop_optimizer_moments(Path(first["checkpoint"]))  # once
     assert first["iterations"] == 4 and first["stop_reason"].startswith("--time-limit-min")  # iterations 0-3
     assert not ledger.finished(log_dir)
     [second] = experiments.run("table4", "full", "attack", tmp_path, flags)
@@ -219,6 +229,8 @@ def test_a_used_folder_refuses_other_flags_and_extends_to_more_iterations(root: 
     flags = (*SMOKE, "--victim", _summary(experiments.stage1_dir(root))["checkpoint"], "--iterations", "2")
     [first] = experiments.run("table4", "full", "attack", tmp_path, flags)
     log_dir = experiments.adversary_dir(tmp_path, "force_full")
+    assert _moments(first["checkpoint"]) == 0  # finished: its Adam moments dropped
+    assert not ledger.drop_optimizer_moments(Path(first["checkpoint"]))  # once
     with pytest.raises(UserError, match="holds a run of other flags .*repeat them"):
         experiments.run("table4", "full", "attack", tmp_path, (*flags, "--lambda-term", "5"))
     assert [f.name for f in log_dir.glob("model_*.pt")] == [Path(first["checkpoint"]).name]  # nothing lost
@@ -228,6 +240,21 @@ def test_a_used_folder_refuses_other_flags_and_extends_to_more_iterations(root: 
     assert (longer["start_iteration"], longer["iterations"]) == (2, 2)
     progress = json.loads((log_dir / "progress.json").read_text())
     assert (progress["target"], progress["done"], progress["finished"]) == (4, 4, True)
+    assert [c.get("fresh_optimizer_moments") for c in progress["chunks"]] == [None, True]  # pass 2 said so
+    assert _moments(longer["checkpoint"]) == 0
+
+
+def test_an_adversary_keeps_its_adam_moments_until_it_finishes(root: Path, tmp_path: Path) -> None:
+    """A run in progress keeps its moments, so that its resume is exact; finished, it drops them (most of its
+    size: every device call carries the tree)."""
+    flags = (*SMOKE, "--victim", _summary(experiments.stage1_dir(root))["checkpoint"], "--iterations", "4",
+             "--ppo.save-interval", "2", "--time-limit-min", "0")
+    [cut] = experiments.run("table5", "no_rnd", "attack", tmp_path, flags)
+    assert cut["stop_reason"].startswith("--time-limit-min") and _moments(cut["checkpoint"]) > 0
+    in_progress = Path(cut["checkpoint"]).stat().st_size
+    [done] = experiments.run("table5", "no_rnd", "attack", tmp_path, flags)
+    assert done["stop_reason"] is None and _moments(done["checkpoint"]) == 0
+    assert Path(done["checkpoint"]).stat().st_size < 0.5 * in_progress
 
 
 def test_a_row_needs_a_finished_victim_and_adversary(tmp_path: Path) -> None:

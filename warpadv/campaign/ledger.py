@@ -193,6 +193,10 @@ def finished(log_dir: Path) -> bool:
 
 
 # How a call computes, not what the run learns: a later call may turn the captured update or TF32 on or off.
+MOMENTS_DROPPED = "optimizer_moments_dropped"
+"""The key a checkpoint whose Adam moments were dropped carries: the iteration it finished at."""
+
+
 SPEED_FLAGS = {"--ppo.cuda-graph", "--ppo.no-cuda-graph", "--ppo.tf32", "--ppo.no-tf32"}
 
 
@@ -259,10 +263,14 @@ def train_stage(args: list[str]) -> dict:
             return json.loads((log_dir / "summary.json").read_text())
         progress["args"] = args
         newest = _newest(log_dir)
+        fresh_moments = False
         if newest is not None:  # count by checkpoint iterations, as a killed call leaves no summary
-            to_go = progress["first"] + progress["target"] - int(load_checkpoint(newest, "--resume")["iter"]) - 1
+            saved = load_checkpoint(newest, "--resume")
+            to_go = progress["first"] + progress["target"] - int(saved["iter"]) - 1
             task = dataclasses.replace(task, resume=str(newest), iterations=to_go)
-            print(f"{log_dir}: resuming from {newest.name}, {to_go} of {progress['target']} iterations to go")
+            fresh_moments = MOMENTS_DROPPED in saved
+            print(f"{log_dir}: resuming from {newest.name}, {to_go} of {progress['target']} iterations to go"
+                  + (" (its Adam moments were dropped when it finished: they start afresh)" if fresh_moments else ""))
         (log_dir / "progress.json").write_text(json.dumps(progress, indent=1))
         summary = train(task)
         reason = summary.get("stop_reason")
@@ -275,17 +283,41 @@ def train_stage(args: list[str]) -> dict:
             "num_envs": summary["num_envs"], "env_steps_per_s": round(summary["env_steps_per_s"]),
             "wall_time_s": round(summary["wall_time_s"], 1), "setup_s": round(summary["setup_s"], 1),
             "stop_reason": reason,
-            "plateau_iteration": summary.get("plateau_iteration"), "command": summary["command"]})
+            "plateau_iteration": summary.get("plateau_iteration"), "command": summary["command"],
+            **({"fresh_optimizer_moments": True} if fresh_moments else {})})
         (log_dir / "progress.json").write_text(json.dumps(progress, indent=1))
         tidy_run(log_dir)
     return summary
 
 
+def drop_optimizer_moments(checkpoint: Path) -> bool:
+    """Drop the Adam moments (two thirds of a checkpoint) of a finished adversary or finetune: a frozen policy
+    needs its weights only, and every call carries the whole tree. The optimizers' groups (the adaptive learning
+    rate) stay, so a pass 2 that extends the run resumes with fresh moments. Returns whether the file changed."""
+    import torch  # here: `paper.py status` needs no torch
+
+    data = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    if MOMENTS_DROPPED in data:
+        return False
+    for key in ("optimizer_state_dict", "rnd_optimizer_state_dict"):
+        if key in data:
+            data[key] = {**data[key], "state": {}}
+    data[MOMENTS_DROPPED] = int(data.get("iter", 0))
+    partial = checkpoint.with_name(checkpoint.name + ".partial")  # a kill mid-write keeps the full file
+    torch.save(data, partial)
+    partial.replace(checkpoint)
+    return True
+
+
 def tidy_run(log_dir: Path) -> None:
     """The curves into curves.csv and only the newest checkpoint kept: what a chunk leaves when it ends, and
-    what a killed chunk's folder is brought back to (gpu_session.sh runs `paper.py tidy` before it packs)."""
+    what a killed chunk's folder is brought back to (gpu_session.sh runs `paper.py tidy` before it packs). A
+    finished adversary or finetune drops its Adam moments; Stage I keeps them, since Stage III goes on with them."""
     export_curves(log_dir)
-    prune_checkpoints(log_dir)
+    newest = prune_checkpoints(log_dir)
+    progress = read_progress(log_dir)
+    if newest is not None and progress and progress["finished"] and progress["args"][1] != "locomotion":
+        drop_optimizer_moments(newest)
 
 
 def tidy(root: str | Path) -> list[Path]:
