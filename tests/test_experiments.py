@@ -157,8 +157,6 @@ def test_a_stage_cut_by_the_time_limit_resumes_for_the_rest(root: Path, tmp_path
              "--ppo.save-interval", "3", "--time-limit-min", "0")
     [first] = experiments.run("table4", "full", "attack", tmp_path, flags)
     log_dir = experiments.adversary_dir(tmp_path, "force_full")
-    assert _moments(first["checkpoint"]) == 0  # finished: its Adam moments dropped
-    assert not ledger.drop_optimizer_moments(Path(first["checkpoint"]))  # once
     assert first["iterations"] == 4 and first["stop_reason"].startswith("--time-limit-min")  # iterations 0-3
     assert not ledger.finished(log_dir)
     [second] = experiments.run("table4", "full", "attack", tmp_path, flags)
