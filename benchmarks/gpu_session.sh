@@ -24,7 +24,8 @@
 #   factors  the solver variants of warpadv/evaluation/bench.py FACTORS, with the shipped walker
 #   eval     evaluate.py report at the paper's 240 agents on the GPU, sim-to-sim left to the CPU (--budget.sim2sim-trials
 #            0): EVAL_POLICIES="name ckpt ..." (default: each campaign root's newest Stage I checkpoint of seed 1 and the
-#            shipped walker) against ADVERSARY (default: the shipped one), EVAL_FLAGS to the report; returns report.tgz
+#            shipped walker; EVAL_SET=table5: ROOT's Table V rows trained so far, against ROOT's Ours adversary) against
+#            ADVERSARY (default: the shipped one), EVAL_FLAGS to the report; returns report.tgz
 #   cache    Warp's kernel cache into $OUT; join it as `cat warpcache.tgz.part* > .warpcache.tgz` (git-ignored, 10 MB
 #            for the 31 MB cache) and carry .warpcache.tgz with the last kit part: a new machine then skips the compile
 #   pack     (on exit) logs into one tar; the campaign's stage folders changed in this call, tidied (curves.csv,
@@ -43,6 +44,7 @@ for r in ${ROWS:-}; do
   [[ $r =~ ^(table[45]|memory):[a-z0-9_]+:[1-9][0-9]*(:results/campaign[A-Za-z0-9_-]*)?$ ]] \
     || bad "ROWS entry '$r' is not table:row:seed[:root]: write it like table5:baseline:1 or table4:full:2:results/campaign-tuned"
 done
+case ${EVAL_SET:-stage1} in stage1|table5) ;; *) bad "EVAL_SET=$EVAL_SET is neither stage1 nor table5: set one, or unset it for stage1" ;; esac
 for stage in "$@"; do case $stage in checks|sbs|paper|factors|eval|cache|pack) ;;
   *) bad "unknown stage '$stage': choose from checks sbs paper factors eval cache pack, one word each" ;; esac; done
 read -rd '' -a eval_policies <<< "${EVAL_POLICIES:-}"  # every line's words, and no glob expanded
@@ -139,7 +141,21 @@ PY
     grep -A14 "^device:" "$L/factors.log" ;;
   eval)
     rm -rf "$W/report"  # a warm machine keeps /tmp/gpu: no earlier call's report comes back as this one's
-    if [ ${#eval_policies[@]} -eq 0 ]; then  # every root's newest Stage I of seed 1 (its ledger's), the shipped walker
+    adversary=${ADVERSARY:-assets/policies/adversary.pt}
+    if [ ${#eval_policies[@]} -eq 0 ] && [ "${EVAL_SET:-stage1}" = table5 ]; then  # ROOT's Table V rows so far
+      mapfile -t eval_policies < <(python3 - "$ROOT" <<'PY'
+import sys
+from warpadv.campaign.experiments import table5_policies
+for p in table5_policies(sys.argv[1]):
+    print(f"eval: {p['label']} ({p['row']}) is {'' if p['finished'] else 'not '}finished: {p['checkpoint']}", file=sys.stderr)
+    print(f"{p['row']}\n{p['checkpoint']}")
+PY
+      )
+      n=${#eval_policies[@]}
+      if (( n >= 2 )) && [ "${eval_policies[n-2]}" = adversary ]; then  # they face Ours' adversary unless ADVERSARY names another
+        [ -n "${ADVERSARY:-}" ] || adversary=${eval_policies[n-1]}; eval_policies=("${eval_policies[@]:0:n-2}")
+      fi
+    elif [ ${#eval_policies[@]} -eq 0 ]; then  # every root's newest Stage I of seed 1 (its ledger's), the shipped walker
       mapfile -t eval_policies < <(python3 - results/campaign* <<'PY'
 import sys
 from pathlib import Path
@@ -155,9 +171,10 @@ print("shipped_tuned\nassets/policies/locomotion.pt")
 PY
       )
     fi
-    echo "eval: ${eval_policies[*]}"
+    echo "eval: ${eval_policies[*]} against $adversary"
+    (( ${#eval_policies[@]} )) || { echo "eval: no policy to evaluate under $ROOT"; continue; }
     timeout "$(left 30)" python3 scripts/evaluate.py report --policies "${eval_policies[@]}" --device "$DEVICE" \
-      --adversary "${ADVERSARY:-assets/policies/adversary.pt}" --budget.sim2sim-trials 0 ${EVAL_FLAGS:-} \
+      --adversary "$adversary" --budget.sim2sim-trials 0 ${EVAL_FLAGS:-} \
       --out "$W/report" > "$L/report.log" 2>&1
     [ -s "$W/report/results.json" ] && tar -C "$W" -czf "$OUT/report.tgz" report
     grep "^\[" "$L/report.log" || tail -5 "$L/report.log" ;;

@@ -328,3 +328,15 @@ def test_stage1_is_judged_as_the_victim_and_a_rejected_one_stops_the_later_rows(
                             capture_output=True, text=True, cwd=ROOT)
     assert result.returncode != 0 and result.stderr.strip().splitlines()[-1].endswith(
         "none.json is no file: give the results.json that `evaluate.py report` wrote"), result.stderr[-2000:]
+
+
+def test_table5_policies_are_the_baseline_and_each_rows_finetune_in_the_papers_order(root: Path, table5: dict,
+                                                                                     tmp_path: Path) -> None:
+    """What `gpu_session.sh eval` with EVAL_SET=table5 evaluates: the six policies, then Ours' adversary."""
+    found = experiments.table5_policies(root)
+    assert [p["row"] for p in found] == [*experiments.TABLES["table5"], "adversary"]
+    assert all(p["finished"] and p["checkpoint"].is_file() for p in found)
+    assert found[0]["checkpoint"].parent == experiments.stage1_dir(root)
+    assert found[-1]["checkpoint"].parent == experiments.adversary_dir(root, "full")
+    assert found[-2]["checkpoint"] == Path(table5["ours"][-1]["checkpoint"])
+    assert experiments.table5_policies(tmp_path) == []  # nothing trained: nothing to evaluate
