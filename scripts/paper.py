@@ -7,7 +7,7 @@
     python scripts/paper.py status [--root DIR]      # the campaign's ledger: every run, and ROOT/ledger.json
     python scripts/paper.py results [--root DIR]     # Table IV from the adversaries' curves, mean ± std over seeds
     python scripts/paper.py tidy [--root DIR]        # curves.csv and the newest checkpoint only, after a killed chunk
-    python scripts/paper.py victim --report RESULTS_JSON --policy NAME [--root DIR]   # judge Stage I as the victim
+    python scripts/paper.py victim --report RESULTS_JSON [--root DIR]   # judge Stage I as the campaign's victim
 
 table5 rows: baseline (Stage I), shi, no_privileged, no_rnd, no_stochastic, ours. table4 rows
 (force-only adversaries): full, no_air_time, no_thigh_shank_contact, no_contact_forces, and Fig. 2's
@@ -70,10 +70,10 @@ def tidy(root: str = "logs/paper") -> None:
         print(f"tidied {run}")
 
 
-def victim(report: str, policy: str, root: str = "logs/paper") -> None:
-    """Judge the root's Stage I as the victim of its later rows, by the row --policy of an `evaluate.py report`
-    of it (--report: its results.json), and record the verdict in ROOT/campaign.json."""
-    print(ledger.victim_line(experiments.judge_victim(_campaign_root(root), report, policy)))
+def victim(report: str, root: str = "logs/paper") -> None:
+    """Judge the root's Stage I as the victim of its later rows, by an `evaluate.py report` of its checkpoint
+    (--report: its results.json), and record the verdict in ROOT/campaign.json."""
+    print(ledger.victim_line(experiments.judge_victim(_campaign_root(root), report)))
 
 
 def _pop_option(args: list[str], name: str, default: str | None) -> str | None:

@@ -296,7 +296,8 @@ def test_report_builds_with_tiny_settings(victim, tmp_path, capsys):
     assert len(progress) == len(metrics)  # a line per metric as it finishes
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["complete"] and saved["results"]["tiny_victim"]["sim_to_sim_flat"]["trials"] == TINY.sim2sim_trials
-    assert saved["device"] == "cpu"  # what a victim verdict names as the device that judged it
+    assert saved["device"] == "cpu" and saved["tiny"]  # what a victim verdict checks and names
+    assert saved["policies"] == {"tiny_victim": str(victim)}
     for png in ("tracking.png", "summary.png"):
         assert Image.open(tmp_path / png).size[0] > 100
     md = (tmp_path / "report.md").read_text()

@@ -294,38 +294,46 @@ def test_seeds_train_apart_and_the_tables_give_mean_and_std(root: Path, table4: 
 
 def test_stage1_is_judged_as_the_victim_and_a_rejected_one_stops_the_later_rows(root: Path, tmp_path: Path) -> None:
     """`paper.py victim` holds the root's Stage I to issue 19's bar (clean fall rate ≤ 0.10, v_xy ≤ 0.20 m/s, both
-    inclusive) by a report's row, records the verdict beside the reward set, shows it in the ledger, and a rejected
-    Stage I stops the rows that would attack it, unless --victim names another."""
+    inclusive) by a full-size report of its own checkpoint, records the verdict beside the reward set, shows it in
+    the ledger, and a rejected Stage I stops the rows that would attack it, unless --victim names another."""
     import shutil
 
     shutil.copytree(root / "stage1", tmp_path / "stage1")
-    shutil.copy(root / "campaign.json", tmp_path)
     report = tmp_path / "results.json"
-
-    def judged(fall_rate: float, lin_vel_error: float) -> dict:
-        report.write_text(json.dumps({"budget": {"num_envs": 48}, "device": "cpu", "results": {"walker": {
-            "attack_clean": {"fall_rate": fall_rate}, "tracking": {"lin_vel_error_mean": lin_vel_error}}}}))
-        return experiments.judge_victim(tmp_path, report, "walker")
-
     checkpoint = _summary(experiments.stage1_dir(tmp_path))["checkpoint"]
+
+    def judged(fall_rate: float, lin_vel_error: float, evaluated: str = checkpoint, tiny: bool = False) -> dict:
+        report.write_text(json.dumps({"budget": {"num_envs": 48}, "tiny": tiny, "device": "cpu",
+                                      "policies": {"other": "other.pt", "walker": evaluated}, "results": {
+            "other": {}, "walker": {"attack_clean": {"fall_rate": fall_rate, "episodes": 48},
+                                    "tracking": {"lin_vel_error_mean": lin_vel_error}}}}))
+        return experiments.judge_victim(tmp_path, report)
+
+    with pytest.raises(UserError, match="has no campaign.json with its reward set"):
+        judged(0.0, 0.0)
+    shutil.copy(root / "campaign.json", tmp_path)
     verdict = judged(0.10, 0.20)
-    assert verdict["accepted"] and verdict["checkpoint"] == checkpoint and verdict["num_envs"] == 48
+    assert verdict["accepted"] and verdict["checkpoint"] == checkpoint and verdict["policy"] == "walker"
     assert json.loads((tmp_path / "campaign.json").read_text())["reward_weights"] == "paper"  # kept beside it
     [stage1] = [e for e in ledger.ledger(tmp_path) if e["run"] == "stage1"]
     assert stage1["victim"] == verdict
-    assert f"victim: {checkpoint} is the campaign's victim: clean fall rate 0.100" in ledger.status_table([stage1])
+    line = f"victim: {checkpoint} is the campaign's victim: clean fall rate 0.100 over 48 episodes"
+    assert line in ledger.status_table([stage1]) and "stale" not in ledger.status_table([stage1])
+    assert "stale: Stage I is now stage1/seed1/model_9.pt" in ledger.status_table(
+        [{**stage1, "checkpoint": "stage1/seed1/model_9.pt"}])
     args = experiments.stage_args("table5", "ours", "attack", tmp_path, SMOKE)
     assert args[args.index("--victim") + 1] == checkpoint
     assert not judged(0.05, 0.25)["accepted"] and not judged(0.11, 0.1)["accepted"]
-    with pytest.raises(UserError, match="is not the campaign's victim: clean fall rate 0.110.*results/campaign-tuned"):
+    with pytest.raises(UserError, match="is not the campaign's victim: clean fall rate 0.110.*the tuned reward set"):
         experiments.stage_args("table5", "ours", "attack", tmp_path, SMOKE)
     args = experiments.stage_args("table5", "ours", "attack", tmp_path, (*SMOKE, "--victim", "other.pt"))
     assert args[args.index("--victim") + 1] == "other.pt"
-    with pytest.raises(UserError, match="--policy nobody is not in .*choose one of walker"):
-        experiments.judge_victim(tmp_path, report, "nobody")
+    for other_file, tiny in (("model_0.pt", False), (checkpoint, True)):  # another checkpoint's report, a smoke one
+        with pytest.raises(UserError, match="run `python scripts/evaluate.py report --policies stage1"):
+            judged(0.0, 0.0, other_file, tiny)
+    assert not json.loads((tmp_path / "campaign.json").read_text())["victim"]["accepted"]  # the last verdict stands
     result = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "victim", "--root", str(tmp_path),
-                             "--report", str(tmp_path / "none.json"), "--policy", "walker"],
-                            capture_output=True, text=True, cwd=ROOT)
+                             "--report", str(tmp_path / "none.json")], capture_output=True, text=True, cwd=ROOT)
     assert result.returncode != 0 and result.stderr.strip().splitlines()[-1].endswith(
         "none.json is no file: give the results.json that `evaluate.py report` wrote"), result.stderr[-2000:]
 

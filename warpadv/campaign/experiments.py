@@ -153,32 +153,41 @@ def reward_set(root: Path, asked: str | None = None) -> str:
     return chosen
 
 
-def judge_victim(root: str | Path, report: str | Path, policy: str) -> dict:
-    """Judge the root's finished Stage I (seed 1) by the row `policy` of an `evaluate.py report` of it (its
-    results.json): its clean fall rate and v_xy error against VICTIM_BOUNDS. The verdict goes into
+def judge_victim(root: str | Path, report: str | Path) -> dict:
+    """Judge the root's finished Stage I (seed 1) by an `evaluate.py report` of its checkpoint (the report's
+    results.json, at full size): its clean fall rate and v_xy error against VICTIM_BOUNDS. The verdict goes into
     ROOT/campaign.json, where the ledger shows it and a rejected victim stops the root's later rows."""
     root, report = Path(root), Path(report)
-    stage1 = stage1_dir(root)
+    campaign, stage1 = ledger.read_campaign(root), stage1_dir(root)
+    if "reward_weights" not in campaign:
+        raise UserError(f"{root} has no campaign.json with its reward set: pass --root of a campaign paper.py trains")
     if not ledger.finished(stage1):
         raise UserError(f"{stage1} holds no finished Stage I: train it (`paper.py table5 baseline --root {root}`) "
                         "and evaluate it before judging it")
+    checkpoint = _checkpoint(stage1)
     if not report.is_file():
         raise UserError(f"--report {report} is no file: give the results.json that `evaluate.py report` wrote")
-    evaluated = json.loads(report.read_text())
-    if policy not in evaluated.get("results", {}):
-        names = ", ".join(evaluated.get("results", {}))
-        raise UserError(f"--policy {policy} is not in {report}: choose one of {names}")
-    metrics = evaluated["results"][policy]
+    try:
+        evaluated = json.loads(report.read_text())
+    except json.JSONDecodeError:
+        raise UserError(f"--report {report} is no complete JSON file: let the report finish, or run it again") from None
+    rerun = f"run `python scripts/evaluate.py report --policies stage1 {checkpoint}` and give its results.json"
+    policies = evaluated.get("policies")
+    if not isinstance(policies, dict) or evaluated.get("tiny") is not False:
+        raise UserError(f"{report} names no policy files or is a --tiny report: {rerun}")
+    names = [n for n, path in policies.items() if Path(path).resolve() == Path(checkpoint).resolve()]
+    metrics = evaluated.get("results", {}).get(names[0], {}) if names else {}
     if "attack_clean" not in metrics or "tracking" not in metrics:
-        raise UserError(f"{report} has no clean attack or tracking row for {policy}: rerun the report to its end")
-    fall_rate, lin = metrics["attack_clean"]["fall_rate"], metrics["tracking"]["lin_vel_error_mean"]
-    verdict = {"checkpoint": _checkpoint(stage1), "accepted": fall_rate <= VICTIM_BOUNDS["fall_rate"]
-               and lin <= VICTIM_BOUNDS["lin_vel_error"], "fall_rate": fall_rate, "lin_vel_error": lin,
-               "bounds": VICTIM_BOUNDS, "num_envs": evaluated["budget"]["num_envs"],
+        raise UserError(f"{report} has no clean attack and tracking rows of {checkpoint} (it evaluated "
+                        f"{', '.join(map(str, policies.values())) or 'nothing'}): {rerun}")
+    clean = metrics["attack_clean"]
+    fall_rate, lin = clean["fall_rate"], metrics["tracking"]["lin_vel_error_mean"]
+    verdict = {"checkpoint": checkpoint, "accepted": fall_rate <= VICTIM_BOUNDS["fall_rate"]
+               and lin <= VICTIM_BOUNDS["lin_vel_error"], "fall_rate": fall_rate, "episodes": clean["episodes"],
+               "lin_vel_error": lin, "bounds": dict(VICTIM_BOUNDS), "num_envs": evaluated["budget"]["num_envs"],
                "device": evaluated.get("device", "not recorded"), "date": time.strftime("%Y-%m-%d", time.gmtime()),
-               "report": str(report)}
-    record = root / "campaign.json"
-    record.write_text(json.dumps({**ledger.read_campaign(root), "victim": verdict}, indent=2) + "\n")
+               "report": str(report), "policy": names[0]}
+    (root / "campaign.json").write_text(json.dumps({**campaign, "victim": verdict}, indent=2) + "\n")
     return verdict
 
 
@@ -207,8 +216,9 @@ def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "fi
     # the verdict judged one checkpoint: a Stage I extended since is unjudged
     rejected = verdict and not verdict["accepted"] and verdict["checkpoint"] == _checkpoint(stage1)
     if not _has(flags, "--victim") and rejected:
-        raise UserError(f"{ledger.victim_line(verdict)}: run the later rows in a root of the tuned set "
-                        "(--root results/campaign-tuned), or pass --victim")
+        other = next(r for r in REWARD_SETS if r != rewards)
+        raise UserError(f"{ledger.victim_line(verdict)}: run the later rows under a root of the {other} reward set "
+                        "(--root), or pass --victim")
     victim = [] if _has(flags, "--victim") else ["--victim", c] if (c := _checkpoint(stage1)) else []
     adversary = ADVERSARIES[r.adversary]
     adv_dir = adversary_dir(root, r.adversary, seed)

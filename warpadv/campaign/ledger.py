@@ -157,16 +157,20 @@ def status_table(entries: list[dict]) -> str:
                      f"{', '.join(e['dates']) or '–'} | {_fmt(e['count_per_step'])} | {_fmt(e['episode_metric'])} | "
                      f"{_fmt(e['terrain_level'])} | {_fmt(e['lin_vel_error'])} | {_fmt(e['env_steps_per_s'])} | "
                      f"{e['checkpoint'] or '–'} |")
-    lines += [f"\nvictim: {victim_line(e['victim'])}" for e in entries if e.get("victim")]
+    for e in entries:
+        if v := e.get("victim"):  # a verdict judged one checkpoint: a Stage I extended since is unjudged
+            stale = Path(v["checkpoint"]).name != Path(e["checkpoint"] or "").name
+            lines.append(f"\nvictim: {victim_line(v)}" + (f"; stale: Stage I is now {e['checkpoint']}, judge it "
+                                                          "again (paper.py victim)" if stale else ""))
     return "\n".join(lines)
 
 
 def victim_line(v: dict) -> str:
     """A victim verdict in words: which checkpoint, taken or not, and the numbers it was judged by."""
     return (f"{v['checkpoint']} {'is' if v['accepted'] else 'is not'} the campaign's victim: clean fall rate "
-            f"{v['fall_rate']:.3f} (at most {v['bounds']['fall_rate']}), v_xy error {v['lin_vel_error']:.3f} m/s "
-            f"(at most {v['bounds']['lin_vel_error']}), {v['num_envs']} envs, {v['device']}, {v['date']} "
-            f"({v['report']})")
+            f"{v['fall_rate']:.3f} over {v['episodes']} episodes (at most {v['bounds']['fall_rate']}), v_xy error "
+            f"{v['lin_vel_error']:.3f} m/s (at most {v['bounds']['lin_vel_error']}), {v['num_envs']} envs, "
+            f"{v['device']}, {v['date']} ({v['report']})")
 
 
 def write_ledger(root: str | Path, entries: list[dict]) -> Path:
@@ -192,11 +196,10 @@ def finished(log_dir: Path) -> bool:
     return progress["finished"] if progress else (Path(log_dir) / "summary.json").is_file()
 
 
-# How a call computes, not what the run learns: a later call may turn the captured update or TF32 on or off.
 MOMENTS_DROPPED = "optimizer_moments_dropped"
 """The key a checkpoint whose Adam moments were dropped carries: the iteration it finished at."""
 
-
+# How a call computes, not what the run learns: a later call may turn the captured update or TF32 on or off.
 SPEED_FLAGS = {"--ppo.cuda-graph", "--ppo.no-cuda-graph", "--ppo.tf32", "--ppo.no-tf32"}
 
 

@@ -251,7 +251,9 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
         if adversary is not None:
             runs["attack"] = ("attack", partial(attack, adversary))
         results[name] = {metric: _timed(name, metric, kind, run) for metric, (kind, run) in runs.items()}
-        (out / "results.json").write_text(json.dumps({"budget": asdict(b), "device": device, "results": results,
+        (out / "results.json").write_text(json.dumps({"budget": asdict(b), "tiny": b == TINY, "device": device,
+                                                      "policies": {n: str(p) for n, p in policies.items()},
+                                                      "results": results,
                                                       "complete": len(results) == len(policies)}, indent=2))
     _plots(results, out)
     ours = {name: _summary_row(r) for name, r in results.items()}
