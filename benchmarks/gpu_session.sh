@@ -67,12 +67,14 @@ left() { local s=$(( END - SECONDS - ${1:-0} )); echo $(( s > 1 ? s : 1 )); }  #
 pack() {
   for root in results/campaign*; do python3 scripts/paper.py tidy --root "$root" > /dev/null 2>&1; done
   # each paper row's console log, compressed, into its root: committed with the checkpoints it made
-  while read -r log dest; do [ -f "$log" ] && mkdir -p "$(dirname "$dest")" && gzip -9c "$log" > "$dest"; done < "$W/console_logs" 2>/dev/null
-  rm -f "$W/console_logs"
+  if [ -f "$W/console_logs" ]; then
+    while read -r log dest; do [ -f "$log" ] && mkdir -p "$(dirname "$dest")" && gzip -9c "$log" > "$dest"; done < "$W/console_logs"
+    rm -f "$W/console_logs"
+  fi
   cp "$L"/* "$OUT"/ 2>/dev/null
   (cd "$OUT" && find . -maxdepth 1 -type f \( -name '*.log' -o -name '*.json' -o -name '*.jsonl' -o -name '*.txt' \) \
     -printf '%P\0' | tar -czf logs.tgz --null -T - --remove-files)
-  changed=$(find results/campaign* -newer "$W/start" -type f ! -name 'events.out.tfevents.*' ! -name .lock \
+  changed=$(find results/campaign* -newer "$W/start" -type f ! -name 'events.out.tfevents.*' ! -name .lock ! -name '*.partial' \
     ! -path '*/git/*' 2>/dev/null)
   [ -n "$changed" ] && tar -cf - $changed | split -b 15M -d - "$OUT/campaign.tar.part"
   ls -la "$OUT"
@@ -128,12 +130,13 @@ PY
     touch "$W/paper_called"
     minutes=${PAPER_MIN:-$(python3 -c "print(max(($(left) - 150) / 60, 0.5))")}  # startup and one chunk's slack
     for r in ${ROWS:-table5:baseline:1}; do
-      IFS=: read -r table row seed root <<< "$r"; root=${root:-$ROOT}; log=$L/$(basename "$root")_${table}_${row}_$seed.log
-      echo "$log $root/console/$(date -u +%Y-%m-%dT%H%M)_${table}_${row}_$seed.log.gz" >> "$W/console_logs"
+      IFS=: read -r table row seed root <<< "$r"; root=${root:-$ROOT}; stamp=$(date -u +%Y-%m-%dT%H%M%S)
+      log=$L/$(basename "$root")_${table}_${row}_${seed}_$stamp.log  # a call's second paper stage keeps the first's log
+      echo "$log $root/console/${stamp}_${table}_${row}_$seed.log.gz" >> "$W/console_logs"
       timeout "$(left 20)" python3 scripts/paper.py "$table" "$row" --root "$root" --device "$DEVICE" --seed "$seed" \
         --time-limit-min "$minutes" ${PAPER_FLAGS:-} > "$log" 2>&1 &
     done; wait
-    for root in results/campaign*; do python3 scripts/paper.py status --root "$root" | tail -8; done ;;
+    for root in results/campaign*; do python3 scripts/paper.py status --root "$root" | tail -10; done ;;
   factors)
     timeout "$(left 20)" python3 scripts/bench.py --device cuda --num-envs 4096 --steps 250 \
       --factors ${FACTORS:-default iterations_10 iterations_4 ls_iterations_10 tolerance_1e-5 njmax_128 njmax_96_nconmax_24} \

@@ -191,10 +191,11 @@ def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch
         experiments.run("table5", "baseline", root=tmp_path, flags=(*flags, "--time-limit-min", "0.0001"))
     assert sorted(int(f.stem[6:]) for f in log_dir.glob("model_*.pt")) == [0, 2]  # iterations 0-2
     assert not (log_dir / "curves.csv").exists()
+    (log_dir / "model_2.pt.partial").write_bytes(b"cut off")  # a slimming killed mid-write: never packed
     result = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "tidy", "--root", str(tmp_path)],
                             capture_output=True, text=True, cwd=ROOT)
     assert result.returncode == 0 and str(log_dir) in result.stdout, result.stderr[-2000:]
-    assert [f.name for f in log_dir.glob("model_*.pt")] == ["model_2.pt"]
+    assert [f.name for f in log_dir.glob("model_*.pt*")] == ["model_2.pt"]
     assert ledger.read_curves(log_dir, "count_per_step")[0] == [0, 1, 2]
     with pytest.raises(Killed):  # killed again: iterations 3-4, counted from the newest checkpoint
         experiments.run("table5", "baseline", root=tmp_path, flags=(*flags, "--time-limit-min", "0.0001"))

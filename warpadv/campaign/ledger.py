@@ -240,7 +240,9 @@ def _only_writer(log_dir: Path) -> Iterator[None]:
 def train_stage(args: list[str]) -> dict:
     """Train one stage; a stage cut short earlier (time limit, killed) resumes from its newest checkpoint for
     the iterations it still has to run, so a row split over GPU calls learns what one long run would. A larger
-    --iterations extends a finished stage; other flags than the folder's run are refused in one line."""
+    --iterations extends a finished stage (an adversary's or finetune's with fresh Adam moments, since tidy_run
+    dropped its own: not exactly what one long run would learn, and its chunk record says so); other flags than
+    the folder's run are refused in one line."""
     import tyro
 
     from ..learning.train import train  # here, not at the top: `paper.py status` and `tidy` need no torch
@@ -317,6 +319,8 @@ def tidy_run(log_dir: Path) -> None:
     what a killed chunk's folder is brought back to (gpu_session.sh runs `paper.py tidy` before it packs). A
     finished adversary or finetune drops its Adam moments; Stage I keeps them, since Stage III goes on with them."""
     export_curves(log_dir)
+    for partial in Path(log_dir).glob("model_*.pt.partial"):  # a drop_optimizer_moments killed mid-write
+        partial.unlink()
     newest = prune_checkpoints(log_dir)
     progress = read_progress(log_dir)
     if newest is not None and progress and progress["finished"] and progress["args"][1] != "locomotion":

@@ -184,7 +184,7 @@ class FastPPO(PPO):
         # One side stream for every warmup and the capture: autograd keeps each parameter's AccumulateGrad node,
         # with the stream it was made on, so a new stream per step made torch warn of a syncing stream mismatch.
         if self._side_stream is None:
-            self._side_stream = torch.cuda.Stream()
+            self._side_stream = torch.cuda.Stream(device=self.device)
         if self._graph is None and self._warmup_steps_left > 0:
             self._warmup_steps_left -= 1
             self._side_stream.wait_stream(torch.cuda.current_stream())
