@@ -213,8 +213,7 @@ def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "fi
         raise UserError(f"Stage I under {stage1} is not finished: run `python scripts/paper.py table5 baseline "
                         f"--root {root}` until it finishes, or pass --victim")
     verdict = ledger.read_campaign(root).get("victim")
-    # the verdict judged one checkpoint: a Stage I extended since is unjudged
-    rejected = verdict and not verdict["accepted"] and verdict["checkpoint"] == _checkpoint(stage1)
+    rejected = verdict and not verdict["accepted"] and ledger.judged(verdict, _checkpoint(stage1))
     if not _has(flags, "--victim") and rejected:
         other = next(r for r in REWARD_SETS if r != rewards)
         raise UserError(f"{ledger.victim_line(verdict)}: run the later rows under a root of the {other} reward set "

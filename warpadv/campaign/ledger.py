@@ -158,11 +158,17 @@ def status_table(entries: list[dict]) -> str:
                      f"{_fmt(e['terrain_level'])} | {_fmt(e['lin_vel_error'])} | {_fmt(e['env_steps_per_s'])} | "
                      f"{e['checkpoint'] or '–'} |")
     for e in entries:
-        if v := e.get("victim"):  # a verdict judged one checkpoint: a Stage I extended since is unjudged
-            stale = Path(v["checkpoint"]).name != Path(e["checkpoint"] or "").name
+        if v := e.get("victim"):
+            stale = not judged(v, e["checkpoint"])
             lines.append(f"\nvictim: {victim_line(v)}" + (f"; stale: Stage I is now {e['checkpoint']}, judge it "
                                                           "again (paper.py victim)" if stale else ""))
     return "\n".join(lines)
+
+
+def judged(verdict: dict, checkpoint: str | Path | None) -> bool:
+    """Whether a victim verdict judged this Stage I checkpoint (one extended since is unjudged). By file name: the
+    verdict names it as training wrote it, the ledger relative to the root."""
+    return checkpoint is not None and Path(verdict["checkpoint"]).name == Path(checkpoint).name
 
 
 def victim_line(v: dict) -> str:
