@@ -145,34 +145,26 @@ PY
   eval)
     rm -rf "$W/report"  # a warm machine keeps /tmp/gpu: no earlier call's report comes back as this one's
     adversary=${ADVERSARY:-assets/policies/adversary.pt}
-    if [ ${#eval_policies[@]} -eq 0 ] && [ "${EVAL_SET:-stage1}" = table5 ]; then  # ROOT's Table V rows so far
-      mapfile -t eval_policies < <(python3 - "$ROOT" <<'PY'
+    if [ ${#eval_policies[@]} -eq 0 ]; then  # EVAL_SET's policies, trained so far, as name and checkpoint lines
+      mapfile -t eval_policies < <(python3 - "${EVAL_SET:-stage1}" "$ROOT" results/campaign* <<'PY'
 import sys
-from warpadv.campaign.experiments import table5_policies
-for p in table5_policies(sys.argv[1]):
+from warpadv.campaign.experiments import stage1_policies, table5_policies
+eval_set, root, roots = sys.argv[1], sys.argv[2], sys.argv[3:]
+# table5: ROOT's Baseline and finetunes, then Ours' adversary; stage1: every root's Stage I of seed 1, the shipped walker
+policies = table5_policies(root) if eval_set == "table5" else stage1_policies(roots)
+if not policies:
+    print(f"eval: no {eval_set} policy trained yet under {root if eval_set == 'table5' else ' '.join(roots)}", file=sys.stderr)
+for p in policies:
     print(f"eval: {p['label']} ({p['row']}) is {'' if p['finished'] else 'not '}finished: {p['checkpoint']}", file=sys.stderr)
     print(f"{p['row']}\n{p['checkpoint']}")
+if eval_set == "stage1":
+    print("shipped_tuned\nassets/policies/locomotion.pt")
 PY
       )
       n=${#eval_policies[@]}
       if (( n >= 2 )) && [ "${eval_policies[n-2]}" = adversary ]; then  # they face Ours' adversary unless ADVERSARY names another
         [ -n "${ADVERSARY:-}" ] || adversary=${eval_policies[n-1]}; eval_policies=("${eval_policies[@]:0:n-2}")
       fi
-    elif [ ${#eval_policies[@]} -eq 0 ]; then  # every root's newest Stage I of seed 1 (its ledger's), the shipped walker
-      mapfile -t eval_policies < <(python3 - results/campaign* <<'PY'
-import sys
-from pathlib import Path
-from warpadv.campaign.ledger import ledger
-for root in map(Path, sys.argv[1:]):
-    stage1 = [e for e in ledger(root) if e["run"] == "stage1" and e["seed"] == 1 and e["checkpoint"]]
-    if not stage1:
-        print(f"eval: {root} has no Stage I checkpoint yet", file=sys.stderr)
-    for e in stage1:
-        print(f"eval: {root}'s Stage I is {'' if e['finished'] else 'not '}finished", file=sys.stderr)
-        print(f"{root.name}_stage1\n{root / e['checkpoint']}")
-print("shipped_tuned\nassets/policies/locomotion.pt")
-PY
-      )
     fi
     echo "eval: ${eval_policies[*]} against $adversary"
     (( ${#eval_policies[@]} )) || { echo "eval: no policy to evaluate under $ROOT"; continue; }

@@ -349,3 +349,11 @@ def test_table5_policies_are_the_baseline_and_each_rows_finetune_in_the_papers_o
     assert found[-1]["checkpoint"].parent == experiments.adversary_dir(root, "full")
     assert found[-2]["checkpoint"] == Path(table5["ours"][-1]["checkpoint"])
     assert experiments.table5_policies(tmp_path) == []  # nothing trained: nothing to evaluate
+
+
+def test_stage1_policies_are_each_roots_stage1_of_the_victim_seed(root: Path, tmp_path: Path) -> None:
+    """What `gpu_session.sh eval` compares by default: one Stage I per root that has one, named by its root."""
+    found = experiments.stage1_policies([root, tmp_path])
+    assert [p["row"] for p in found] == [f"{root.name}_stage1"]
+    assert found[0]["checkpoint"].parent == experiments.stage1_dir(root) and found[0]["checkpoint"].is_file()
+    assert experiments.stage1_policies([root], seed=2) == []  # no Stage I of that seed

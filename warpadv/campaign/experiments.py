@@ -329,6 +329,17 @@ def table5_policies(root: str | Path, seed: int = VICTIM_SEED) -> list[dict]:
             for name, label, run in wanted if (e := runs.get((run, seed))) and e["checkpoint"]]
 
 
+def stage1_policies(roots: Sequence[str | Path], seed: int = VICTIM_SEED) -> list[dict]:
+    """Each root's Stage I of seed (its ledger's newest checkpoint), as table5_policies gives them, named
+    <root>_stage1: what `gpu_session.sh eval` compares by default, beside the shipped walker."""
+    found = []
+    for root in map(Path, roots):
+        found += [{"row": f"{root.name}_stage1", "label": f"{root.name}'s Stage I", "checkpoint": root / e["checkpoint"],
+                   "finished": e["finished"]}
+                  for e in ledger.ledger(root) if e["run"] == "stage1" and e["seed"] == seed and e["checkpoint"]]
+    return found
+
+
 def fig2_dirs(root: str | Path, table: str = "table4") -> tuple[list[Path], list[str]]:
     """Log dirs and labels of the rows of FIGURE_ROWS[table] (Fig. 2's by default) that exist under root."""
     if table not in FIGURE_ROWS:
