@@ -6,21 +6,24 @@
 # at most 64 MiB and the committed campaign checkpoints grow the tree (30M parts: 7 parts, a tree up to 30 MiB):
 #   1. carry .devkit/kit.tar.part00 and .devkit/ppo_whl: move the part to /tmp/kit, pip install ppo_whl into
 #      /tmp/ppo_site, run benchmarks/ppo_update_bench.py (needs no kit: a GPU number even if the machine goes)
-#   2.. the next parts;  the last part + install-kit.sh, then `checks cache pack`;  then `sbs pack`;
+#   2.. the next parts;  the last part + install-kit.sh (+ .warpcache.tgz), then `checks cache pack` on a GPU kind
+#      not benched yet (else `cudatest paper cache pack`);  `sbs pack` where side by side is still open;
 #   7 and on. `paper pack` (a machine's first one stops at FIRST_PAPER_S=270 s, since a machine taken back mid-call
 #      returns nothing); each call resumes the last one's chunks; commit what comes back before the next call:
 #   `cat campaign.tar.part* | tar -x` in the repo root, then `python scripts/paper.py tidy --root ROOT`)
 # Every stage fits the call's deadline (DEADLINE_S, default 560 s of the 600 a call may run), and `pack` runs on
 # exit, so a call cut short by its own timeouts still returns what it has. Logs gather in /tmp/gpu/logs.
-#   checks   the GPU checks, once per GPU kind: the CUDA PPO test under sync checking, bench.py's three tasks
-#            (fast and stock update) at 4096 envs
+#   cudatest the CUDA PPO test alone: the graph's capture, and its replay under torch's sync checking
+#   checks   the GPU checks, once per GPU kind: cudatest, then bench.py's three tasks (fast and stock update) at
+#            4096 envs
 #   sbs      2 and 4 Stage I processes side by side at 4096 envs, and one at 8192: aggregate env-steps/s (all
 #            their env steps over the span from the first start to the last end of training, so a process that
 #            trains alone for a while lowers it) against bench's single process; writes the Stage I rows worth
 #            running side by side to /tmp/gpu/stage1_rows
 #   paper    rows of scripts/paper.py (ROWS="table5:baseline:1 table4:full:2", table:row:seed[:root]; default:
 #            sbs's choice, else table5:baseline:1) side by side, each for PAPER_MIN minutes, in the committed
-#            campaign root results/campaign or the one a row names; PAPER_FLAGS go to every row
+#            campaign root results/campaign or the one a row names; PAPER_FLAGS go to every row; on cuda the GPU's
+#            load and memory every 15 s into gpu_load.txt
 #   factors  the solver variants of warpadv/evaluation/bench.py FACTORS, with the shipped walker
 #   eval     evaluate.py report at the paper's 240 agents on the GPU, sim-to-sim left to the CPU (--budget.sim2sim-trials
 #            0): EVAL_POLICIES="name ckpt ..." (default: each campaign root's newest Stage I checkpoint of seed 1 and the
@@ -45,8 +48,8 @@ for r in ${ROWS:-}; do
     || bad "ROWS entry '$r' is not table:row:seed[:root]: write it like table5:baseline:1 or table4:full:2:results/campaign-tuned"
 done
 case ${EVAL_SET:-stage1} in stage1|table5) ;; *) bad "EVAL_SET=$EVAL_SET is neither stage1 nor table5: set one, or unset it for stage1" ;; esac
-for stage in "$@"; do case $stage in checks|sbs|paper|factors|eval|cache|pack) ;;
-  *) bad "unknown stage '$stage': choose from checks sbs paper factors eval cache pack, one word each" ;; esac; done
+for stage in "$@"; do case $stage in cudatest|checks|sbs|paper|factors|eval|cache|pack) ;;
+  *) bad "unknown stage '$stage': choose from cudatest checks sbs paper factors eval cache pack, one word each" ;; esac; done
 read -rd '' -a eval_policies <<< "${EVAL_POLICIES:-}"  # every line's words, and no glob expanded
 if [[ " $* " == *" eval "* ]]; then
   (( ${#eval_policies[@]} % 2 == 0 )) || bad "EVAL_POLICIES has ${#eval_policies[@]} word(s): give name and checkpoint pairs, like EVAL_POLICIES=\"paper results/campaign/stage1/seed1/model_1999.pt\""
@@ -97,11 +100,15 @@ print(json.dumps({"processes": n, "num_envs": e, "finished": len(runs),
                   "aggregate_env_steps_per_s": round(steps / span) if span > 0 else 0}))
 PY
 }
+cuda_test() {  # the CUDA PPO test: the graph's capture, and its replay under torch's sync checking
+  nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
+  timeout 120 python3 -m pytest -q -p no:cacheprovider tests/test_ppo.py -k cuda > "$L/ppo_cuda_test.log" 2>&1
+  tail -3 "$L/ppo_cuda_test.log"
+}
 for stage in "$@"; do case $stage in
+  cudatest) cuda_test ;;
   checks)
-    nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
-    timeout 120 python3 -m pytest -q tests/test_ppo.py -k cuda > "$L/ppo_cuda_test.log" 2>&1
-    tail -3 "$L/ppo_cuda_test.log"
+    cuda_test
     timeout "$(left 30)" python3 scripts/bench.py --device cuda --num-envs 4096 --steps 100 --iterations 4 \
       --out "$L/bench.json" > "$L/bench.log" 2>&1; cp "$L/bench.json" "$W/" 2>/dev/null
     grep -A12 "^device:" "$L/bench.log" || tail -5 "$L/bench.log" ;;
@@ -129,13 +136,19 @@ PY
     [ -e "$W/paper_called" ] || END=$(( first_end < END ? first_end : END ))
     touch "$W/paper_called"
     minutes=${PAPER_MIN:-$(python3 -c "print(max(($(left) - 150) / 60, 0.5))")}  # startup and one chunk's slack
-    for r in ${ROWS:-table5:baseline:1}; do
+    rows=(); for r in ${ROWS:-table5:baseline:1}; do
       IFS=: read -r table row seed root <<< "$r"; root=${root:-$ROOT}; stamp=$(date -u +%Y-%m-%dT%H%M%S)
       log=$L/$(basename "$root")_${table}_${row}_${seed}_$stamp.log  # a call's second paper stage keeps the first's log
       echo "$log $root/console/${stamp}_${table}_${row}_$seed.log.gz" >> "$W/console_logs"
       timeout "$(left 20)" python3 scripts/paper.py "$table" "$row" --root "$root" --device "$DEVICE" --seed "$seed" \
-        --time-limit-min "$minutes" ${PAPER_FLAGS:-} > "$log" 2>&1 &
-    done; wait
+        --time-limit-min "$minutes" ${PAPER_FLAGS:-} > "$log" 2>&1 & rows+=($!)
+    done
+    # the GPU's load and memory while the rows share it: what decides how many rows a call runs
+    monitor=; if [ "$DEVICE" = cuda ] && command -v nvidia-smi > /dev/null; then
+      nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used,memory.total --format=csv -l 15 \
+        >> "$L/gpu_load.txt" 2>&1 & monitor=$!
+    fi
+    wait "${rows[@]}"; [ -n "$monitor" ] && kill "$monitor" 2> /dev/null
     for root in results/campaign*; do python3 scripts/paper.py status --root "$root" | tail -10; done ;;
   factors)
     timeout "$(left 20)" python3 scripts/bench.py --device cuda --num-envs 4096 --steps 250 \
