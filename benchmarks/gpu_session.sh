@@ -83,7 +83,7 @@ pack() {
   ls -la "$OUT"
 }
 [[ " $* " == *" pack "* ]] && trap pack EXIT
-sbs() {  # N processes of Stage I at E envs side by side for K iterations: their aggregate env-steps/s
+sbs() {  # N processes of Stage I at E envs side by side for K iterations: their aggregate (ledger.side_by_side)
   local n=$1 e=$2 k=$3 i
   for i in $(seq "$n"); do
     timeout "$(left 60)" python3 scripts/train.py --task locomotion --device "$DEVICE" --num-envs $((e / ${ENV_DIV:-1})) \
@@ -91,13 +91,14 @@ sbs() {  # N processes of Stage I at E envs side by side for K iterations: their
   done; wait
   python3 - "$W/sbs_${n}x$e" "$n" "$e" <<'PY' | tee -a "$L/side_by_side.jsonl"
 import json, pathlib, sys
+from warpadv.campaign.ledger import side_by_side
 d, n, e = pathlib.Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
-runs = [(p.stat().st_mtime, json.loads(p.read_text())) for p in sorted(d.glob("*/summary.json"))]
-steps = sum(s["env_steps_per_s"] * s["wall_time_s"] for _, s in runs)
-span = max((end for end, _ in runs), default=0) - min((end - s["wall_time_s"] for end, s in runs), default=0)
+runs = [json.loads(p.read_text()) for p in sorted(d.glob("*/summary.json"))]
+together = side_by_side([{"run": "sbs", "seed": i, "chunks": [s]} for i, s in enumerate(runs)])
+alone = round(runs[0]["env_steps_per_s"]) if len(runs) == 1 else 0  # one process: its own rate
 print(json.dumps({"processes": n, "num_envs": e, "finished": len(runs),
-                  "per_process": [round(s["env_steps_per_s"]) for _, s in runs],
-                  "aggregate_env_steps_per_s": round(steps / span) if span > 0 else 0}))
+                  "per_process": [round(s["env_steps_per_s"]) for s in runs],
+                  "aggregate_env_steps_per_s": together[0]["aggregate_env_steps_per_s"] if together else alone}))
 PY
 }
 cuda_test() {  # the CUDA PPO test: the graph's capture, and its replay under torch's sync checking

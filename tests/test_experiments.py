@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -205,6 +206,7 @@ def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch
     progress = json.loads((log_dir / "progress.json").read_text())
     assert (progress["first"], progress["done"], progress["finished"]) == (0, 8, True)
     assert [c["setup_s"] > 0 for c in progress["chunks"]] == [True]  # the killed calls wrote no chunk record
+    assert time.strptime(progress["chunks"][0]["started_utc"], "%Y-%m-%dT%H:%M:%SZ")  # its place in time
     assert ledger.read_curves(log_dir, "count_per_step")[0] == list(range(8))  # every chunk's curve, merged
 
 
@@ -337,6 +339,26 @@ def test_stage1_is_judged_as_the_victim_and_a_rejected_one_stops_the_later_rows(
                              "--report", str(tmp_path / "none.json")], capture_output=True, text=True, cwd=ROOT)
     assert result.returncode != 0 and result.stderr.strip().splitlines()[-1].endswith(
         "none.json is no file: give the results.json that `evaluate.py report` wrote"), result.stderr[-2000:]
+
+
+def test_runs_that_trained_at_once_give_their_aggregate_rate() -> None:
+    """Two adversaries side by side on one GPU from 14:00:00 (100 s and 90 s from 14:00:10), a third run later and
+    one on another GPU at the same time: one group, its env steps over the 110 s from the first start to the last end."""
+    def chunk(start: str, wall: float, rate: int, gpu: str = "H100") -> dict:
+        return {"started_utc": f"2026-12-17T{start}Z", "wall_time_s": wall, "env_steps_per_s": rate, "device_name": gpu}
+    def entry(run: str, *chunks: dict) -> dict:  # a ledger entry, as status_table reads it
+        return {"run": run, "seed": 1, "chunks": list(chunks), "done": 1, "target": 1, "finished": True,
+                "reward_weights": "paper", "devices": [], "dates": [], "checkpoint": None,
+                **dict.fromkeys(("count_per_step", "episode_metric", "terrain_level", "lin_vel_error",
+                                 "env_steps_per_s"))}
+    entries = [entry("adversary/full", chunk("14:00:00", 100, 150_000), chunk("15:00:00", 50, 1)),
+               entry("adversary/shi", chunk("14:00:10", 100, 140_000)),
+               entry("stage1", chunk("14:00:05", 30, 9, gpu="H200"), {"wall_time_s": 5})]
+    [group] = ledger.side_by_side(entries)
+    assert group["runs"] == ["adversary/full/seed1", "adversary/shi/seed1"]
+    assert group["aggregate_env_steps_per_s"] == round((150_000 * 100 + 140_000 * 100) / 110)
+    assert ("side by side from 2026-12-17T14:00:00Z on H100: 2 runs, 263,636 env-steps/s together "
+            "(adversary/full/seed1, adversary/shi/seed1: 150,000, 140,000)") in ledger.status_table(entries)
 
 
 def test_table5_policies_are_the_baseline_and_each_rows_finetune_in_the_papers_order(root: Path, table5: dict,

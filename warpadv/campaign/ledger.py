@@ -11,6 +11,7 @@ folder that a killed chunk left back to that form; `ledger(root)` gives one entr
 
 from __future__ import annotations
 
+import calendar
 import contextlib
 import csv
 import dataclasses
@@ -143,6 +144,30 @@ def ledger(root: str | Path) -> list[dict]:
     return entries
 
 
+def side_by_side(entries: list[dict]) -> list[dict]:
+    """The chunks that trained at once on one device (their training spans overlap), in groups of two or more:
+    each group's aggregate env-steps/s is all their env steps over the span from the first start to the last end,
+    so a run that trains alone for a while lowers it. What decides how many rows a device call runs."""
+    spans = []
+    for e in entries:
+        for c in e["chunks"]:
+            if c.get("started_utc"):  # chunks recorded before it was logged have no place in time
+                start = calendar.timegm(time.strptime(c["started_utc"], "%Y-%m-%dT%H:%M:%SZ"))
+                spans.append((start, start + c["wall_time_s"], c, f"{e['run']}/seed{e['seed']}"))
+    groups: list[list] = []
+    for span in sorted(spans, key=lambda s: (s[2]["device_name"], s[0])):  # each device's chunks in time order
+        group = groups[-1] if groups else None
+        if group and span[2]["device_name"] == group[0][2]["device_name"] and span[0] < max(s[1] for s in group):
+            group.append(span)
+        else:
+            groups.append([span])
+    return [{"started_utc": g[0][2]["started_utc"], "device_name": g[0][2]["device_name"],
+             "runs": [name for *_, name in g], "env_steps_per_s": [c["env_steps_per_s"] for _, _, c, _ in g],
+             "aggregate_env_steps_per_s": round(sum(c["env_steps_per_s"] * c["wall_time_s"] for _, _, c, _ in g)
+                                                / (max(s[1] for s in g) - g[0][0]))}
+            for g in groups if len(g) > 1]
+
+
 def _fmt(x: float | None, digits: int = 3) -> str:
     return "–" if x is None else f"{x:.{digits}g}"
 
@@ -157,6 +182,10 @@ def status_table(entries: list[dict]) -> str:
                      f"{', '.join(e['dates']) or '–'} | {_fmt(e['count_per_step'])} | {_fmt(e['episode_metric'])} | "
                      f"{_fmt(e['terrain_level'])} | {_fmt(e['lin_vel_error'])} | {_fmt(e['env_steps_per_s'])} | "
                      f"{e['checkpoint'] or '–'} |")
+    for g in side_by_side(entries):
+        lines.append(f"\nside by side from {g['started_utc']} on {g['device_name']}: {len(g['runs'])} runs, "
+                     f"{g['aggregate_env_steps_per_s']:,} env-steps/s together ({', '.join(g['runs'])}: "
+                     f"{', '.join(f'{x:,}' for x in g['env_steps_per_s'])})")
     for e in entries:
         if v := e.get("victim"):
             stale = not judged(v, e["checkpoint"])
@@ -293,7 +322,7 @@ def train_stage(args: list[str]) -> dict:
             "start_iteration": summary["start_iteration"], "iterations": summary["iterations"],
             "num_envs": summary["num_envs"], "env_steps_per_s": round(summary["env_steps_per_s"]),
             "wall_time_s": round(summary["wall_time_s"], 1), "setup_s": round(summary["setup_s"], 1),
-            "stop_reason": reason,
+            "started_utc": summary["started_utc"], "stop_reason": reason,
             "plateau_iteration": summary.get("plateau_iteration"), "command": summary["command"],
             **({"fresh_optimizer_moments": True} if fresh_moments else {})})
         (log_dir / "progress.json").write_text(json.dumps(progress, indent=1))

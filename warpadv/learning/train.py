@@ -145,6 +145,7 @@ def train(task) -> dict:
         "env_steps_per_s": num_envs * task.ppo.num_steps_per_env * done / max(wall, 1e-9),
         "wall_time_s": wall,
         "setup_s": start - entered,
+        "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(start)),  # training's start: side by side
         "mean_reward": statistics.mean(rewards) if rewards else None,
         "mean_episode_length": statistics.mean(lengths) if lengths else None,
         "checkpoint": str(checkpoint),
