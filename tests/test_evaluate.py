@@ -26,7 +26,7 @@ from warpadv.errors import UserError
 from warpadv.evaluation import metrics as ev
 from warpadv.evaluation import report as report_module
 from warpadv.evaluation import sim2sim
-from warpadv.evaluation.report import TINY, report
+from warpadv.evaluation.report import TINY, push_ratios, report
 from warpadv.kernels.contact import NUM_PRIVILEGED
 from warpadv.kernels.observations import NUM_OBS
 from warpadv.policies.export import export_policy
@@ -302,13 +302,22 @@ def test_report_builds_with_tiny_settings(victim, tmp_path, capsys):
         assert Image.open(tmp_path / png).size[0] > 100
     md = (tmp_path / "report.md").read_text()
     assert "tiny_victim" in md and "not transcribed" not in md
-    for paper in ("9 / 15", "2 / 15", "0.88", "1.25", "1.125 ± 0.014", "2.417 ± 0.066"):  # Tables IV, V, Sec. IV-D
+    for paper in ("9 / 15", "2 / 15", "0.88", "1.25", "1.42", "1.125 ± 0.014", "2.417 ± 0.066"):  # IV, V, IV-D
         assert paper in md
     assert "Termination count per step" in md and "never-fallen counted at the largest push" in md
     lines = [line for line in md.splitlines() if line.startswith("| ")]
     assert lines[2].startswith("| Termination count per step")  # Table IV's form leads, with its env count
     assert f"at {TINY.num_envs} envs" in lines[2] and "[tiny_victim] attack_clean: count per step" in "\n".join(progress)
     assert (tmp_path / "export" / "tiny_victim" / "policy.pt").is_file()
+
+
+def test_min_push_ratios_are_to_the_first_policy():
+    """Table V's comparison: each row's push over Baseline's (the first column); none where a push is missing."""
+    def pushed(mean):
+        return {"min_push": {"min_push_velocity": {"mean": mean}}}
+    assert push_ratios({"baseline": pushed(2.0), "ours": pushed(2.5), "none_fell": pushed(None)}) == {
+        "baseline": "1", "ours": "1.25", "none_fell": "n/a"}
+    assert push_ratios({"baseline": pushed(None), "ours": pushed(2.5)}) == {"baseline": "n/a", "ours": "n/a"}
 
 
 def test_a_report_without_sim_to_sim_leaves_its_rows_out(victim, tmp_path):

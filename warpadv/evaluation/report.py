@@ -50,7 +50,8 @@ _TABLE_V = {"Baseline": "0.88", "Shi [10]": "1.09", "Ours w/o privileged info": 
             "Ours w/o stochastic termination": "1.23", "Ours": "1.25"}
 _TABLE_IV = {"adversary w/o feet air time": "1.125 ± 0.014", "adversary w/o thigh and shank contact": "1.458 ± 0.031",
              "adversary w/o feet contact forces": "2.250 ± 0.113", "adversary w/ all privileged info": "2.417 ± 0.066"}
-PAPER = {**{n: {"min_push": v} for n, v in _TABLE_V.items()}, **{n: {"count_attacked": v} for n, v in _TABLE_IV.items()}}
+PAPER = {**{n: {"min_push": v, "min_push_ratio": f"{float(v) / float(_TABLE_V['Baseline']):.2f}"}
+            for n, v in _TABLE_V.items()}, **{n: {"count_attacked": v} for n, v in _TABLE_IV.items()}}
 PAPER["Baseline"]["sim2sim_unseen"], PAPER["Ours"]["sim2sim_unseen"] = "9 / 15", "2 / 15"
 ROWS = [  # (key, label); Table IV's form first: the paper's values are counts per step (at 4,096 envs)
     ("count_attacked", "Termination count per step, terms / with time-outs, under the adversary (Table IV's form)"),
@@ -59,6 +60,7 @@ ROWS = [  # (key, label); Table IV's form first: the paper's values are counts p
     ("termination_attacked", "Terminations per finished episode, under the adversary"),
     ("by_term", f"Terminations per finished episode by term ({' / '.join(TERMINATION_TERMS)}): no attack; attacked"),
     ("min_push", "Min push velocity [m/s], robots that fell (Table V)"),
+    ("min_push_ratio", "Min push, ratio to the first column's (Table V's comparison: its first column is Baseline)"),
     ("min_push_censored", "Min push velocity [m/s], never-fallen counted at the largest push"),
     ("push_outcomes", "Push outcomes: censored share; fell unpushed"),
     ("lin_vel_error", "Tracking error v_xy [m/s]"),
@@ -103,6 +105,14 @@ def _summary_row(r: dict) -> dict[str, str]:
         **{f"sim2sim_{t}": f"{r[f'sim_to_sim_{t}']['falls']} / {r[f'sim_to_sim_{t}']['trials']}" for t in SIM_TERRAINS
            if f"sim_to_sim_{t}" in r},
     }
+
+
+def push_ratios(results: dict[str, dict]) -> dict[str, str]:
+    """Each policy's min push over the first one's. Table V is compared by these, the first being Baseline: the
+    absolute push follows a protocol the paper leaves open (docs/deviations.md)."""
+    means = {n: r["min_push"]["min_push_velocity"]["mean"] for n, r in results.items()}
+    first = next(iter(means.values()), None)
+    return {n: _fmt(m / first) if m is not None and first else "n/a" for n, m in means.items()}
 
 
 def _table(columns: dict[str, dict[str, str]]) -> str:
@@ -256,7 +266,8 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
                                                       "results": results,
                                                       "complete": len(results) == len(policies)}, indent=2))
     _plots(results, out)
-    ours = {name: _summary_row(r) for name, r in results.items()}
+    ratios = push_ratios(results)
+    ours = {name: {**_summary_row(r), "min_push_ratio": ratios[name]} for name, r in results.items()}
     (out / "report.md").write_text(
         "# Evaluation report\n\n"
         f"Sizes: {', '.join(f'{k}={v}' for k, v in asdict(b).items())}"
