@@ -1,4 +1,4 @@
-"""Evaluate policies: python scripts/evaluate.py {attack-success,min-push,tracking,stairs,sim2sim,export,report} ...
+"""Evaluate policies: python scripts/evaluate.py {attack-success,min-push,random-push,tracking,stairs,sim2sim,export,report} ...
 
 Each subcommand writes its result as JSON under --out (report writes a whole folder) and prints where.
 --victim and --adversary default to the shipped assets/policies/ checkpoints. A victim may be any Go2 policy
@@ -57,6 +57,16 @@ def min_push(victim: str | None = None, out: str = "eval", device: Device = None
         seed=seed, victim_spec=victim_spec))
 
 
+def random_push(victim: str | None = None, out: str = "eval", device: Device = None, num_envs: int = 240,
+                push_range: float = 1.0, pushes: int = 20, interval_s: float = 3.0, seed: int = 0,
+                victim_spec: str = "warpadv") -> str:
+    """Table V's other reading: IsaacLab's random pushes, per axis U(-push_range, push_range), every interval_s;
+    each robot's smallest push that felled it."""
+    return _write(out, "random_push", metrics.random_push_velocity(
+        resolve_policy_path(victim, "victim"), num_envs, resolve_device(device), push_range, pushes, interval_s,
+        seed=seed, victim_spec=victim_spec))
+
+
 def tracking(victim: str | None = None, out: str = "eval", device: Device = None, num_envs: int = 240,
              steps: int = 1000, seed: int = 0, victim_spec: str = "warpadv") -> str:
     """Per-agent velocity tracking errors under random commands."""
@@ -103,7 +113,7 @@ def report(policies: dict[str, str], adversary: str | None = None, out: str = "e
     return str(Path(out) / "report.md")
 
 
-COMMANDS = {"attack-success": attack_success, "min-push": min_push, "tracking": tracking, "stairs": stairs,
+COMMANDS = {"attack-success": attack_success, "min-push": min_push, "random-push": random_push, "tracking": tracking, "stairs": stairs,
             "sim2sim": sim2sim, "export": export, "report": report}
 
 

@@ -122,6 +122,37 @@ def test_min_push_rejects_a_non_positive_or_oversized_increment(increment, max_s
         ev.min_push_velocity(constant(0.0), increment=increment, max_speed=max_speed)
 
 
+def _push_norms(pushes: int, num_envs: int, push_range: float) -> torch.Tensor:
+    """The push magnitudes random_push_velocity draws with seed 0, push by push (rows)."""
+    gen = torch.Generator().manual_seed(0)
+    return torch.stack([torch.linalg.norm(push_range * (2 * torch.rand(num_envs, 2, generator=gen) - 1), dim=1)
+                        for _ in range(pushes)])
+
+
+def test_random_push_scores_each_robot_by_the_smallest_push_that_felled_it():
+    # A standing Go2 falls from each of these draws (1.7 to 6.6 m/s): every score is its own push's magnitude.
+    r = ev.random_push_velocity(constant(0.0), num_envs=6, push_range=6.0, pushes=1, interval_s=1.0, level=0,
+                                randomize=False)
+    assert (r["fell"], r["falls"], r["falls_unpushed"]) == (6, 6, 0)
+    assert r["per_agent"] == pytest.approx(_push_norms(1, 6, 6.0)[0].tolist())
+    # Reset after its fall, a robot pushed again keeps the smaller of the pushes that felled it.
+    r = ev.random_push_velocity(constant(0.0), num_envs=6, push_range=6.0, pushes=2, interval_s=1.0, level=0,
+                                randomize=False)
+    first, second = _push_norms(2, 6, 6.0)
+    assert r["falls"] > r["fell"] == 6  # some fell twice
+    for score, a, b in zip(r["per_agent"], first.tolist(), second.tolist()):
+        assert score == pytest.approx(min(a, b)) or score == pytest.approx(a)
+
+
+def test_random_push_nudges_fell_no_robot_and_bad_ranges_are_refused():
+    r = ev.random_push_velocity(constant(0.0), num_envs=3, push_range=0.1, pushes=2, interval_s=0.5, level=0,
+                                randomize=False)
+    assert (r["fell"], r["falls"], r["per_agent"], r["min_push_velocity"]["mean"]) == (0, 0, [None] * 3, None)
+    for push_range, pushes in ((0.0, 20), (1.0, 0)):
+        with pytest.raises(UserError, match="positive range and at least one push"):
+            ev.random_push_velocity(constant(0.0), push_range=push_range, pushes=pushes)
+
+
 def test_tracking_error_of_a_standing_robot_is_the_command_itself():
     r = ev.tracking_error(constant(0.0), num_envs=3, steps=40, command_range=(1.0, 1.0), level=0, randomize=False)
     # Commands are all (1, 1, 1) and the robot stands: |v_xy error| ~ sqrt(2), |w_z error| ~ 1.
@@ -290,7 +321,7 @@ def test_play_fallback_frames_follow_the_base_without_gl():
 
 def test_report_builds_with_tiny_settings(victim, tmp_path, capsys):
     results = report({"tiny_victim": victim}, tmp_path, tiny=True)
-    metrics = {"attack_clean", "min_push", "tracking", "stairs", "sim_to_sim_unseen", "sim_to_sim_flat"}
+    metrics = {"attack_clean", "min_push", "random_push", "tracking", "stairs", "sim_to_sim_unseen", "sim_to_sim_flat"}
     assert set(results["tiny_victim"]) == metrics
     progress = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[tiny_victim] ")]
     assert len(progress) == len(metrics)  # a line per metric as it finishes
@@ -305,6 +336,7 @@ def test_report_builds_with_tiny_settings(victim, tmp_path, capsys):
     for paper in ("9 / 15", "2 / 15", "0.88", "1.25", "1.42", "1.125 ± 0.014", "2.417 ± 0.066"):  # IV, V, IV-D
         assert paper in md
     assert "Termination count per step" in md and "never-fallen counted at the largest push" in md
+    assert f"(v {TINY.random_push_range:g}, " in md  # min push's other reading, with its range
     lines = [line for line in md.splitlines() if line.startswith("| ")]
     assert lines[2].startswith("| Termination count per step")  # Table IV's form leads, with its env count
     assert f"at {TINY.num_envs} envs" in lines[2] and "[tiny_victim] attack_clean: count per step" in "\n".join(progress)
@@ -323,12 +355,16 @@ def test_min_push_ratios_are_to_the_first_policy():
 def test_a_report_without_sim_to_sim_leaves_its_rows_out(victim, tmp_path):
     """--budget.sim2sim-trials 0, for a GPU call: the CPU's plain-MuJoCo runs are skipped, the rest is whole."""
     results = report({"tiny_victim": victim}, tmp_path, budget=replace(TINY, sim2sim_trials=0))
-    assert set(results["tiny_victim"]) == {"attack_clean", "min_push", "tracking", "stairs"}
+    assert set(results["tiny_victim"]) == {"attack_clean", "min_push", "random_push", "tracking", "stairs"}
     md = (tmp_path / "report.md").read_text()
     ours = md.split("## The paper's numbers")[0]
     assert "Stairs success rate" in ours and "Sim-to-sim" not in ours and (tmp_path / "summary.png").is_file()
     with pytest.raises(UserError, match="--budget.sim2sim-trials 0 or more"):
         report({"tiny_victim": victim}, tmp_path, budget=replace(TINY, sim2sim_trials=-1))
+    for bad in ({"random_pushes": -1}, {"random_push_range": 0.0}):  # refused before any env is built
+        with pytest.raises(UserError, match="--budget.random-pushes 0 or more"):
+            report({"tiny_victim": victim}, tmp_path / "refused", budget=replace(TINY, **bad))
+    assert not (tmp_path / "refused").exists()
 
 
 def test_report_checks_every_file_first_and_saves_each_finished_policy(victim, tmp_path, monkeypatch, capsys):

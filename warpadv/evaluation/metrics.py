@@ -178,6 +178,16 @@ def attack_success(victim: PolicyLike, adversary: str | Path | None = None, num_
             **counter.result()}
 
 
+def push_base(env, forward: torch.Tensor, left: torch.Tensor) -> None:
+    """Add a velocity impulse [m/s] to each base, in its yaw frame (forward, left): the paper's "base's XY body frame"."""
+    x, y, z, w = env.base_quat.unbind(dim=1)
+    heading = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    c, s = torch.cos(heading), torch.sin(heading)
+    # The free joint's first two velocities are the base's world-frame x and y velocity.
+    env.joint_qd[:, 0] += c * forward - s * left
+    env.joint_qd[:, 1] += s * forward + c * left
+
+
 def min_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cpu", increment: float = 0.1,
                       interval_s: float = 3.0, max_speed: float = 5.0, level: int = 4, randomize: bool = True,
                       seed: int = 0, victim_spec: Spec = "warpadv") -> dict:
@@ -215,12 +225,8 @@ def min_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cp
         if k == pushes or not alive.any():
             break
         last_push = (k + 1) * increment
-        x, y, z, w = env.base_quat.unbind(dim=1)
-        heading = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        angle = heading + 2 * math.pi * torch.rand(num_envs, generator=gen, device=env.device)
-        # The free joint's first two velocities are the base's world-frame x and y velocity.
-        env.joint_qd[:, 0] += last_push * torch.cos(angle)
-        env.joint_qd[:, 1] += last_push * torch.sin(angle)
+        angle = 2 * math.pi * torch.rand(num_envs, generator=gen, device=env.device)
+        push_base(env, last_push * torch.cos(angle), last_push * torch.sin(angle))
     fallen = torch.isfinite(score)
     score = torch.where(alive, last_push, score)
     pushed = num_envs - int(unpushed.sum())
@@ -239,6 +245,49 @@ def min_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cp
         "increment": increment,
         "interval_s": interval_s,
         "max_speed": max_speed,
+    }
+
+
+def random_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cpu", push_range: float = 1.0,
+                         pushes: int = 20, interval_s: float = 3.0, level: int = 4, randomize: bool = True,
+                         seed: int = 0, victim_spec: Spec = "warpadv") -> dict:
+    """Table V under its other reading, IsaacLab's random push: every interval_s each base gets a velocity impulse
+    drawn per axis of its yaw frame from U(-push_range, push_range); a robot that falls is reset and walks on. A
+    robot's score is the smallest push that felled it (a fall within interval_s of it); robots that never fell
+    have none. The score follows push_range, which the paper does not give (docs/deviations.md)."""
+    if push_range <= 0 or pushes < 1:
+        raise UserError(f"the random push needs a positive range and at least one push, got push_range {push_range} "
+                        f"and pushes {pushes}")
+    env, policy = make_env(policy, num_envs, device, seed, victim_spec, level=level, episode_s=1e6,
+                           randomize=randomize)
+    gen = torch.Generator(device=env.device).manual_seed(seed)
+    interval = max(int(round(interval_s / env.step_dt)), 1)
+    score = torch.full((num_envs,), math.inf, device=env.device)
+    falls, unpushed = (torch.zeros(num_envs, dtype=torch.long, device=env.device) for _ in range(2))
+    last_push = torch.zeros(num_envs, device=env.device)  # 0: not pushed since the start or a reset
+    for k in range(pushes + 1):
+        for done in rollout(env, policy, interval):
+            felled = done & (last_push > 0)
+            score = torch.where(felled, torch.minimum(score, last_push), score)
+            falls += felled.long()
+            unpushed += (done & (last_push == 0)).long()
+            last_push = torch.where(done, 0.0, last_push)  # a reset robot was not felled by a later fall
+        if k == pushes:
+            break
+        push = push_range * (2 * torch.rand(num_envs, 2, generator=gen, device=env.device) - 1)
+        push_base(env, push[:, 0], push[:, 1])
+        last_push = torch.linalg.norm(push, dim=1)
+    fell = torch.isfinite(score)
+    return {
+        "min_push_velocity": _stats(score),
+        "fell": int(fell.sum()),
+        "falls": int(falls.sum()),
+        "falls_unpushed": int(unpushed.sum()),
+        "per_agent": [None if math.isinf(v) else v for v in score.tolist()],
+        "num_envs": num_envs,
+        "push_range": push_range,
+        "pushes": pushes,
+        "interval_s": interval_s,
     }
 
 

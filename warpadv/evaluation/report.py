@@ -19,7 +19,7 @@ from ..policies.export import export_policy
 from ..policies.victim import VictimFile, check_victim
 from ..policies.victim_spec import resolve_spec
 from .attack_transfer import attack_transfer
-from .metrics import Spec, attack_success, min_push_velocity, stairs, tracking_error
+from .metrics import Spec, attack_success, min_push_velocity, random_push_velocity, stairs, tracking_error
 from .sim2sim import SIM_TERRAINS, sim_to_sim
 
 
@@ -34,6 +34,10 @@ class Budget:
     push_increment: float = 0.1
     push_interval_s: float = 3.0
     push_max: float = 5.0
+    random_push_range: float = 1.0
+    """Min push's other reading (IsaacLab's random push, per axis U(-v, v)): its v [m/s], which the paper leaves open."""
+    random_pushes: int = 20
+    """Random pushes per robot, push_interval_s apart; 0 leaves that reading out."""
     stairs_time_s: float = 20.0
     sim2sim_trials: int = 15
     """Plain-MuJoCo trials per terrain; 0 leaves sim-to-sim and attack transfer out (they run on the CPU, so a
@@ -42,7 +46,7 @@ class Budget:
 
 
 TINY = Budget(num_envs=2, attack_steps=10, episode_s=0.1, tracking_steps=10, push_increment=1.0,
-              push_interval_s=0.1, push_max=1.0, stairs_time_s=0.2, sim2sim_trials=2, sim2sim_s=0.2)
+              push_interval_s=0.1, push_max=1.0, random_pushes=1, stairs_time_s=0.2, sim2sim_trials=2, sim2sim_s=0.2)
 
 # The paper's numbers by ROWS key: Table V (its six policies), Sec. IV-D's sim-to-sim falls, and Table IV,
 # whose rows are the Stage I victim under force-only adversaries trained without one privileged block.
@@ -62,6 +66,7 @@ ROWS = [  # (key, label); Table IV's form first: the paper's values are counts p
     ("min_push", "Min push velocity [m/s], robots that fell (Table V)"),
     ("min_push_ratio", "Min push, ratio to the first column's (Table V's comparison: its first column is Baseline)"),
     ("min_push_censored", "Min push velocity [m/s], never-fallen counted at the largest push"),
+    ("random_push", "Min push velocity [m/s], random reading (per-axis U(−v, v) pushes, robots that fell)"),
     ("push_outcomes", "Push outcomes: censored share; fell unpushed"),
     ("lin_vel_error", "Tracking error v_xy [m/s]"),
     ("ang_vel_error", "Tracking error w_z [rad/s]"),
@@ -97,6 +102,8 @@ def _summary_row(r: dict) -> dict[str, str]:
         "min_push_censored": _fmt(push["min_push_velocity_with_censored"]["mean"],
                                   push["min_push_velocity_with_censored"]["std"]),
         "push_outcomes": f"{_fmt(push['censored_share'])}; {push['fell_unpushed']} of {push['num_envs']}",
+        **({"random_push": f"{_fmt(rp['min_push_velocity']['mean'], rp['min_push_velocity']['std'])} (v {rp['push_range']:g}, "
+                           f"{rp['fell']} of {rp['num_envs']} fell)"} if (rp := r.get("random_push")) else {}),
         "lin_vel_error": _fmt(r["tracking"]["lin_vel_error_mean"]),
         "ang_vel_error": _fmt(r["tracking"]["ang_vel_error_mean"]),
         **({"stairs_success": _fmt(st["success_rate"]),
@@ -189,6 +196,8 @@ _HEADLINES: dict[str, Callable[[dict], str]] = {
     "min_push": lambda r: (f"{_fmt(r['min_push_velocity']['mean'])} m/s over {r['fell']} fallen, "
                            f"{_fmt(r['min_push_velocity_with_censored']['mean'])} with {r['censored']} censored, "
                            f"{r['fell_unpushed']} fell unpushed"),
+    "random_push": lambda r: (f"{_fmt(r['min_push_velocity']['mean'])} m/s over {r['fell']} of {r['num_envs']} "
+                              f"felled by U(±{r['push_range']:g}) pushes"),
     "tracking": lambda r: f"v_xy {_fmt(r['lin_vel_error_mean'])} m/s, w_z {_fmt(r['ang_vel_error_mean'])} rad/s",
     "stairs": lambda r: f"success {_fmt(r['success_rate'])}, falls {_fmt(r['fall_rate'])}",
     "sim_to_sim": lambda r: f"{r['falls']} / {r['trials']} falls on {r['terrain']} terrain",
@@ -236,6 +245,10 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     if b.num_envs < 1 or b.sim2sim_trials < 0:
         raise UserError(f"report budget num_envs={b.num_envs}, sim2sim_trials={b.sim2sim_trials}: give "
                         "--budget.num-envs 1 or more and --budget.sim2sim-trials 0 or more (0 skips sim-to-sim)")
+    if b.random_pushes < 0 or (b.random_pushes and b.random_push_range <= 0):
+        raise UserError(f"report budget random_pushes={b.random_pushes}, random_push_range={b.random_push_range}: give "
+                        "--budget.random-pushes 0 or more (0 skips the random reading) and a positive "
+                        "--budget.random-push-range")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     # every file checked before the first env is built: a bad last one would otherwise fail after the others ran
@@ -251,6 +264,9 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
             "attack_clean": ("attack", partial(attack, None)),
             "min_push": ("min_push", lambda: min_push_velocity(path, b.num_envs, device, b.push_increment,
                                                                b.push_interval_s, b.push_max, victim_spec=victim_spec)),
+            **({"random_push": ("random_push", lambda: random_push_velocity(
+                path, b.num_envs, device, b.random_push_range, b.random_pushes, b.push_interval_s,
+                victim_spec=victim_spec))} if b.random_pushes else {}),
             "tracking": ("tracking", lambda: tracking_error(path, b.num_envs, b.tracking_steps, device,
                                                             victim_spec=victim_spec)),
             **({"stairs": ("stairs", lambda: stairs(path, b.num_envs, device, time_limit_s=b.stairs_time_s,
