@@ -188,6 +188,14 @@ def push_base(env, forward: torch.Tensor, left: torch.Tensor) -> None:
     env.joint_qd[:, 1] += s * forward + c * left
 
 
+def _push_test(policy: PolicyLike, num_envs: int, device: str, seed: int, victim_spec: Spec, level: int,
+               randomize: bool, interval_s: float) -> tuple[Go2Env, Policy, torch.Generator, int]:
+    """A push test's env (episodes without time-outs), policy, seeded generator and steps between pushes."""
+    env, policy = make_env(policy, num_envs, device, seed, victim_spec, level=level, episode_s=1e6,
+                           randomize=randomize)
+    return env, policy, torch.Generator(device=env.device).manual_seed(seed), max(int(round(interval_s / env.step_dt)), 1)
+
+
 def min_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cpu", increment: float = 0.1,
                       interval_s: float = 3.0, max_speed: float = 5.0, level: int = 4, randomize: bool = True,
                       seed: int = 0, victim_spec: Spec = "warpadv") -> dict:
@@ -205,10 +213,7 @@ def min_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cp
     if increment <= 0 or max_speed < increment:
         raise UserError(f"the push increment must be positive and at most max_speed, got increment {increment} "
                         f"and max_speed {max_speed}")
-    env, policy = make_env(policy, num_envs, device, seed, victim_spec, level=level, episode_s=1e6,
-                           randomize=randomize)
-    gen = torch.Generator(device=env.device).manual_seed(seed)
-    interval = max(int(round(interval_s / env.step_dt)), 1)
+    env, policy, gen, interval = _push_test(policy, num_envs, device, seed, victim_spec, level, randomize, interval_s)
     pushes = int(round(max_speed / increment))
     score = torch.full((num_envs,), math.nan, device=env.device)
     alive = torch.ones(num_envs, dtype=torch.bool, device=env.device)
@@ -258,10 +263,7 @@ def random_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = 
     if push_range <= 0 or pushes < 1:
         raise UserError(f"the random push needs a positive range and at least one push, got push_range {push_range} "
                         f"and pushes {pushes}")
-    env, policy = make_env(policy, num_envs, device, seed, victim_spec, level=level, episode_s=1e6,
-                           randomize=randomize)
-    gen = torch.Generator(device=env.device).manual_seed(seed)
-    interval = max(int(round(interval_s / env.step_dt)), 1)
+    env, policy, gen, interval = _push_test(policy, num_envs, device, seed, victim_spec, level, randomize, interval_s)
     score = torch.full((num_envs,), math.inf, device=env.device)
     falls, unpushed = (torch.zeros(num_envs, dtype=torch.long, device=env.device) for _ in range(2))
     last_push = torch.zeros(num_envs, device=env.device)  # 0: not pushed since the start or a reset
