@@ -1,4 +1,5 @@
-"""Evaluate policies: python scripts/evaluate.py {attack-success,min-push,random-push,tracking,stairs,sim2sim,export,report} ...
+"""Evaluate policies: python scripts/evaluate.py
+{attack-success,min-push,random-push,tracking,stairs,sim2sim,export,report} ...
 
 Each subcommand writes its result as JSON under --out (report writes a whole folder) and prints where.
 --victim and --adversary default to the shipped assets/policies/ checkpoints. A victim may be any Go2 policy
@@ -113,8 +114,8 @@ def report(policies: dict[str, str], adversary: str | None = None, out: str = "e
     return str(Path(out) / "report.md")
 
 
-COMMANDS = {"attack-success": attack_success, "min-push": min_push, "random-push": random_push, "tracking": tracking, "stairs": stairs,
-            "sim2sim": sim2sim, "export": export, "report": report}
+COMMANDS = {"attack-success": attack_success, "min-push": min_push, "random-push": random_push, "tracking": tracking,
+            "stairs": stairs, "sim2sim": sim2sim, "export": export, "report": report}
 
 
 def main(argv: list[str]) -> int:

@@ -342,8 +342,8 @@ def test_stage1_is_judged_as_the_victim_and_a_rejected_one_stops_the_later_rows(
 
 
 def test_runs_that_trained_at_once_give_their_aggregate_rate() -> None:
-    """Two adversaries side by side on one GPU from 14:00:00 (100 s and 90 s from 14:00:10), a third run later and
-    one on another GPU at the same time: one group, its env steps over the 110 s from the first start to the last end."""
+    """Two adversaries side by side on one GPU from 14:00:00 and 14:00:10 (100 s each), a later chunk, and one on
+    another GPU at the same time: one group, its env steps over the 110 s from the first start to the last end."""
     def chunk(start: str, wall: float, rate: int, gpu: str = "H100") -> dict:
         return {"started_utc": f"2026-12-17T{start}Z", "wall_time_s": wall, "env_steps_per_s": rate, "device_name": gpu}
     def entry(run: str, *chunks: dict) -> dict:  # a ledger entry, as status_table reads it

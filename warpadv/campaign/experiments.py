@@ -334,8 +334,8 @@ def stage1_policies(roots: Sequence[str | Path], seed: int = VICTIM_SEED) -> lis
     <root>_stage1: what `gpu_session.sh eval` compares by default, beside the shipped walker."""
     found = []
     for root in map(Path, roots):
-        found += [{"row": f"{root.name}_stage1", "label": f"{root.name}'s Stage I", "checkpoint": root / e["checkpoint"],
-                   "finished": e["finished"]}
+        found += [{"row": f"{root.name}_stage1", "label": f"{root.name}'s Stage I",
+                   "checkpoint": root / e["checkpoint"], "finished": e["finished"]}
                   for e in ledger.ledger(root) if e["run"] == "stage1" and e["seed"] == seed and e["checkpoint"]]
     return found
 

@@ -179,7 +179,8 @@ def attack_success(victim: PolicyLike, adversary: str | Path | None = None, num_
 
 
 def push_base(env, forward: torch.Tensor, left: torch.Tensor) -> None:
-    """Add a velocity impulse [m/s] to each base, in its yaw frame (forward, left): the paper's "base's XY body frame"."""
+    """Add a velocity impulse [m/s] to each base, in its yaw frame (forward, left): the paper's "base's XY body
+    frame"."""
     x, y, z, w = env.base_quat.unbind(dim=1)
     heading = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     c, s = torch.cos(heading), torch.sin(heading)
@@ -193,7 +194,8 @@ def _push_test(policy: PolicyLike, num_envs: int, device: str, seed: int, victim
     """A push test's env (episodes without time-outs), policy, seeded generator and steps between pushes."""
     env, policy = make_env(policy, num_envs, device, seed, victim_spec, level=level, episode_s=1e6,
                            randomize=randomize)
-    return env, policy, torch.Generator(device=env.device).manual_seed(seed), max(int(round(interval_s / env.step_dt)), 1)
+    gen = torch.Generator(device=env.device).manual_seed(seed)
+    return env, policy, gen, max(int(round(interval_s / env.step_dt)), 1)
 
 
 def min_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cpu", increment: float = 0.1,

@@ -35,7 +35,8 @@ class Budget:
     push_interval_s: float = 3.0
     push_max: float = 5.0
     random_push_range: float = 1.0
-    """Min push's other reading (IsaacLab's random push, per axis U(-v, v)): its v [m/s], which the paper leaves open."""
+    """Min push's other reading (IsaacLab's random push, per axis U(-v, v)): its v [m/s], which the paper leaves
+    open."""
     random_pushes: int = 20
     """Random pushes per robot, push_interval_s apart; 0 leaves that reading out."""
     stairs_time_s: float = 20.0
@@ -102,8 +103,9 @@ def _summary_row(r: dict) -> dict[str, str]:
         "min_push_censored": _fmt(push["min_push_velocity_with_censored"]["mean"],
                                   push["min_push_velocity_with_censored"]["std"]),
         "push_outcomes": f"{_fmt(push['censored_share'])}; {push['fell_unpushed']} of {push['num_envs']}",
-        **({"random_push": f"{_fmt(rp['min_push_velocity']['mean'], rp['min_push_velocity']['std'])} (v {rp['push_range']:g}, "
-                           f"{rp['fell']} of {rp['num_envs']} fell)"} if (rp := r.get("random_push")) else {}),
+        **({"random_push": f"{_fmt(rp['min_push_velocity']['mean'], rp['min_push_velocity']['std'])} "
+                           f"(v {rp['push_range']:g}, {rp['fell']} of {rp['num_envs']} fell)"}
+           if (rp := r.get("random_push")) else {}),
         "lin_vel_error": _fmt(r["tracking"]["lin_vel_error_mean"]),
         "ang_vel_error": _fmt(r["tracking"]["ang_vel_error_mean"]),
         **({"stairs_success": _fmt(st["success_rate"]),
