@@ -361,8 +361,12 @@ def test_a_report_without_sim_to_sim_leaves_its_rows_out(victim, tmp_path):
     assert "Stairs success rate" in ours and "Sim-to-sim" not in ours and (tmp_path / "summary.png").is_file()
     with pytest.raises(UserError, match="--budget.sim2sim-trials 0 or more"):
         report({"tiny_victim": victim}, tmp_path, budget=replace(TINY, sim2sim_trials=-1))
-    for bad in ({"random_pushes": -1}, {"random_push_range": 0.0}):  # refused before any env is built
-        with pytest.raises(UserError, match="--budget.random-pushes 0 or more"):
+    refusals = (({"random_pushes": -1}, "--budget.random-pushes 0 or more"),
+                ({"random_push_range": 0.0}, "--budget.random-pushes 0 or more"),
+                ({"push_increment": 0.0}, "positive --budget.push-increment"),
+                ({"push_max": 0.5}, "--budget.push-max at least as large"))  # TINY's increment is 1.0
+    for bad, says in refusals:  # refused before any env is built
+        with pytest.raises(UserError, match=says):
             report({"tiny_victim": victim}, tmp_path / "refused", budget=replace(TINY, **bad))
     assert not (tmp_path / "refused").exists()
 

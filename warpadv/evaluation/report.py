@@ -45,6 +45,19 @@ class Budget:
     GPU call skips them and the CPU runs them apart)."""
     sim2sim_s: float = 20.0
 
+    def check(self) -> None:
+        """One line on the first size that no metric could run with, before any env is built."""
+        if self.num_envs < 1 or self.sim2sim_trials < 0:
+            raise UserError(f"report budget num_envs={self.num_envs}, sim2sim_trials={self.sim2sim_trials}: give "
+                            "--budget.num-envs 1 or more and --budget.sim2sim-trials 0 or more (0 skips sim-to-sim)")
+        if self.push_increment <= 0 or self.push_max < self.push_increment:
+            raise UserError(f"report budget push_increment={self.push_increment}, push_max={self.push_max}: give a "
+                            "positive --budget.push-increment and a --budget.push-max at least as large")
+        if self.random_pushes < 0 or (self.random_pushes and self.random_push_range <= 0):
+            raise UserError(f"report budget random_pushes={self.random_pushes}, random_push_range="
+                            f"{self.random_push_range}: give --budget.random-pushes 0 or more (0 skips the random "
+                            "reading) and a positive --budget.random-push-range")
+
 
 TINY = Budget(num_envs=2, attack_steps=10, episode_s=0.1, tracking_steps=10, push_increment=1.0,
               push_interval_s=0.1, push_max=1.0, random_pushes=1, stairs_time_s=0.2, sim2sim_trials=2, sim2sim_s=0.2)
@@ -244,13 +257,7 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     out/results.json after each policy (so a cut-off run keeps what it finished); then write out/tracking.png,
     out/summary.png and out/report.md (the paper's numbers beside ours, and any attack transfer's section)."""
     b = budget or (TINY if tiny else Budget())
-    if b.num_envs < 1 or b.sim2sim_trials < 0:
-        raise UserError(f"report budget num_envs={b.num_envs}, sim2sim_trials={b.sim2sim_trials}: give "
-                        "--budget.num-envs 1 or more and --budget.sim2sim-trials 0 or more (0 skips sim-to-sim)")
-    if b.random_pushes < 0 or (b.random_pushes and b.random_push_range <= 0):
-        raise UserError(f"report budget random_pushes={b.random_pushes}, random_push_range={b.random_push_range}: give "
-                        "--budget.random-pushes 0 or more (0 skips the random reading) and a positive "
-                        "--budget.random-push-range")
+    b.check()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     # every file checked before the first env is built: a bad last one would otherwise fail after the others ran
