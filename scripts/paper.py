@@ -46,6 +46,8 @@ def status(root: str = "logs/paper") -> None:
     """Print the ledger of every run under --root and write ROOT/ledger.json."""
     entries = ledger.ledger(_campaign_root(root))
     print(ledger.status_table(entries))
+    for table, dirs in experiments.still_to_run(root).items():
+        print(f"\n{table}, still to run or unfinished (seed {experiments.VICTIM_SEED}): {', '.join(dirs)}")
     print(f"wrote {ledger.write_ledger(root, entries)}")
 
 

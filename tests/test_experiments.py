@@ -379,3 +379,13 @@ def test_stage1_policies_are_each_roots_stage1_of_the_victim_seed(root: Path, tm
     assert [p["row"] for p in found] == [f"{root.name}_stage1"]
     assert found[0]["checkpoint"].parent == experiments.stage1_dir(root) and found[0]["checkpoint"].is_file()
     assert experiments.stage1_policies([root], seed=2) == []  # no Stage I of that seed
+
+
+def test_still_to_run_lists_each_tables_unfinished_stages_once(root: Path, table5: dict, tmp_path: Path) -> None:
+    """What `paper.py status` prints under the ledger: the campaign's plan left, read from its folders."""
+    assert experiments.still_to_run(tmp_path)["table5"] == [
+        "stage1/seed1", "adversary/shi/seed1", "finetune/shi/seed1", "adversary/no_privileged/seed1",
+        "finetune/no_privileged/seed1", "adversary/no_rnd/seed1", "finetune/no_rnd/seed1", "adversary/full/seed1",
+        "finetune/no_stochastic/seed1", "finetune/ours/seed1"]  # Ours' adversary, shared with no_stochastic, once
+    assert "table5" not in experiments.still_to_run(root)  # every Table V stage of the fixture finished
+    assert experiments.still_to_run(root, seed=2)["table5"][0] == "stage1/seed2"

@@ -235,6 +235,22 @@ def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "fi
             *r.finetune, *flags]
 
 
+def still_to_run(root: str | Path, seed: int = VICTIM_SEED) -> dict[str, list[str]]:
+    """Each table's stage folders (relative to root) that hold no finished run of `seed` yet, in the table's
+    order: Stage I, then each row's adversary (once, where rows share it), then its finetune."""
+    root = Path(root)
+    left = {}
+    for table, rows in TABLES.items():
+        dirs = []
+        for name, r in rows.items():
+            dirs += [stage1_dir(root, seed)] if r.adversary is None else [adversary_dir(root, r.adversary, seed)]
+            dirs += [finetune_dir(root, name, seed)] if r.finetune is not None else []
+        unfinished = [str(d.relative_to(root)) for d in dict.fromkeys(dirs) if not ledger.finished(d)]
+        if unfinished:
+            left[table] = unfinished
+    return left
+
+
 def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/paper",
         flags: Sequence[str] = (), rewards: str | None = None) -> list[dict]:
     """Train the stages of one row and return their summaries. `all` trains the row's adversary
