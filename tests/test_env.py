@@ -123,6 +123,16 @@ def test_terrain_follows_the_curriculum(env: Go2Env) -> None:
     assert env.joint_q[0, 2] == pytest.approx(env.tiles.heights[tile].max() + robot.SPAWN_HEIGHT, abs=1e-4)
 
 
+def test_the_summary_gives_each_terrain_types_mean_level(env: Go2Env) -> None:
+    saved = env.terrain_type.clone(), env.terrain_level.clone()
+    env.terrain_type[:] = torch.tensor([2, 2, 2, 0, 0, 4])
+    env.terrain_level[:] = torch.tensor([1, 2, 6, 5, 5, 9])
+    by_type = env.summary()["terrain_level_by_type"]
+    env.terrain_type.copy_(saved[0])
+    env.terrain_level.copy_(saved[1])
+    assert by_type == {"slope": 5.0, "stairs_up": 3.0, "blocks": 9.0}  # types no env has are left out
+
+
 def test_nan_world_is_reset_and_counted(env: Go2Env) -> None:
     env.step(torch.zeros(N, 12))
     before = int(env.nan_resets)

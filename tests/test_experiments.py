@@ -13,6 +13,7 @@ import pytest
 
 from warpadv.campaign import experiments, ledger
 from warpadv.errors import UserError
+from warpadv.simulation.terrain import TERRAIN_TYPES
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = ("--device", "cpu", "--num-envs", "2", "--iterations", "1", "--ppo.num-steps-per-env", "4",
@@ -389,3 +390,11 @@ def test_still_to_run_lists_each_tables_unfinished_stages_once(root: Path, table
         "finetune/no_stochastic/seed1", "finetune/ours/seed1"]  # Ours' adversary, shared with no_stochastic, once
     assert "table5" not in experiments.still_to_run(root)  # every Table V stage of the fixture finished
     assert experiments.still_to_run(root, seed=2)["table5"][0] == "stage1/seed2"
+
+
+def test_status_gives_each_runs_terrain_level_by_type(root: Path) -> None:
+    [stage1] = [e for e in ledger.ledger(root) if e["run"] == "stage1"]
+    by_type = stage1["terrain_level_by_type"]
+    assert by_type and set(by_type) <= set(TERRAIN_TYPES) and all(0 <= v <= 9 for v in by_type.values())
+    assert (f"terrain level by type at the end of stage1/seed1: {next(iter(by_type))} "
+            in ledger.status_table(ledger.ledger(root)))

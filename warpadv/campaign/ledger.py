@@ -137,6 +137,7 @@ def ledger(root: str | Path) -> list[dict]:
             "episode_metric": tail_mean(run, "episode_metric"),
             "terrain_level": tail_mean(run, "terrain_level"),
             "lin_vel_error": tail_mean(run, "lin_vel_error"),
+            "terrain_level_by_type": summary.get("terrain_level_by_type"),
             "env_steps_per_s": statistics.mean(c["env_steps_per_s"] for c in chunks) if chunks else None,
             "chunks": chunks,
             **({"victim": verdict} if run == root / "stage1" / "seed1" else {}),
@@ -182,6 +183,10 @@ def status_table(entries: list[dict]) -> str:
                      f"{', '.join(e['dates']) or '–'} | {_fmt(e['count_per_step'])} | {_fmt(e['episode_metric'])} | "
                      f"{_fmt(e['terrain_level'])} | {_fmt(e['lin_vel_error'])} | {_fmt(e['env_steps_per_s'])} | "
                      f"{e['checkpoint'] or '–'} |")
+    for e in entries:
+        if by_type := e.get("terrain_level_by_type"):
+            lines.append(f"\nterrain level by type at the end of {e['run']}/seed{e['seed']}: "
+                         + ", ".join(f"{name} {level:.2f}" for name, level in by_type.items()))
     for g in side_by_side(entries):
         lines.append(f"\nside by side from {g['started_utc']} on {g['device_name']}: {len(g['runs'])} runs, "
                      f"{g['aggregate_env_steps_per_s']:,} env-steps/s together ({', '.join(g['runs'])}: "
