@@ -309,8 +309,9 @@ class Go2Env(VecEnv):
             "tracking_error_ang_vel": tracking[1],
             "mean_terrain_level": float(self.terrain_level.float().mean()),
             # Fig. 3's stairs follow their own type's frontier, which the mean hides
-            "terrain_level_by_type": {name: float(self.terrain_level[self.terrain_type == i].float().mean())
-                                      for i, name in enumerate(TERRAIN_TYPES) if bool((self.terrain_type == i).any())},
+            "terrain_level_by_type": {
+                name: float(self.terrain_level[of_type].float().mean())
+                for i, name in enumerate(TERRAIN_TYPES) if (of_type := self.terrain_type == i).any()},
             "episode_termination_metric": float(self.episode_termination_metric),
             # Table IV's form; it grows with the env count, so the count it was taken at rides beside it
             "count_per_step": float(self._decayed_count_per_step[0] / self._decayed_count_per_step[1].clamp(min=1e-6)),
