@@ -8,6 +8,8 @@
     python scripts/paper.py results [--root DIR]     # Table IV from the adversaries' curves, mean ± std over seeds
     python scripts/paper.py tidy [--root DIR]        # curves.csv and the newest checkpoint only, after a killed chunk
     python scripts/paper.py victim --report RESULTS_JSON [--root DIR]   # judge Stage I as the campaign's victim
+    python scripts/paper.py park --keep ROW|FOLDER... [--root DIR]   # finished checkpoints out of the carried tree
+    python scripts/paper.py unpark [--keep ROW|FOLDER...] [--root DIR]   # back from git history (all without --keep)
 
 table5 rows: baseline (Stage I), shi, no_privileged, no_rnd, no_stochastic, ours. table4 rows
 (force-only adversaries): full, no_air_time, no_thigh_shank_contact, no_contact_forces, and Fig. 2's
@@ -15,6 +17,9 @@ no_privileged and no_rnd. memory rows (issue 16, force-only): mlp_full, mlp_no_a
 gru_no_air_time, history_no_air_time. Task flags (--num-envs, --iterations, --device, --seed, --victim,
 ...) go to every stage the command trains; each seed trains in its own folder. A root's first command
 records its reward set (default paper, Table II) and every later stage of it inherits that set.
+park and unpark stage their changes for the commit that follows: a parked checkpoint lives in git history,
+recorded in ROOT/parked.json, and a row that needs it unparks it first. --keep takes rows (table5:ours:1:
+what its stages train on) and folders under the root (finetune: every finetune).
 fig2 without log dirs plots the rows of --table (default table4, Fig. 2's) found under --root, in
 Table IV's count per step.
 """
@@ -27,12 +32,12 @@ from typing import Annotated
 
 import tyro
 
-from warpadv.campaign import experiments, ledger
+from warpadv.campaign import experiments, ledger, parking
 from warpadv.errors import UserError, run_cli
 
 USAGE = ("usage: paper.py {table5,table4,memory} ROW [--stage all|attack|finetune] [--root DIR] "
          "[--reward-weights paper|tuned] [flags] | paper.py fig2 ... | paper.py status | paper.py results | "
-         "paper.py victim ...")
+         "paper.py victim ... | paper.py park|unpark --keep ...")
 
 
 def fig2(log_dirs: Annotated[tuple[str, ...], tyro.conf.Positional] = (), root: str = "logs/paper",
@@ -78,6 +83,33 @@ def victim(report: str, root: str = "logs/paper") -> None:
     print(ledger.victim_line(experiments.judge_victim(_campaign_root(root), report)))
 
 
+def park(keep: tuple[str, ...] = (), root: str = "logs/paper") -> None:
+    """Take out of the tree every finished run's checkpoint that the --keep rows and folders do not need (it stays in
+    git history, recorded in ROOT/parked.json), and print what the tree that travels to a device weighs now."""
+    if not keep:
+        raise UserError("park needs --keep: the rows the next device calls run (like table5:ours:1) or folders, so "
+                        "that what they train on stays in the tree")
+    for path in experiments.park(_campaign_root(root), keep):
+        print(f"parked {path}")
+    _travel_line(root)
+
+
+def unpark(keep: tuple[str, ...] = (), root: str = "logs/paper") -> None:
+    """Bring parked checkpoints back from git history: those the --keep rows and folders need, or all of them."""
+    root_dir = _campaign_root(root)
+    for path in parking.unpark(root_dir, experiments.keep_dirs(root_dir, keep) if keep else None):
+        print(f"unparked {path}")
+    _travel_line(root)
+
+
+def _travel_line(root: str) -> None:
+    mib = parking.travelling_mib(root)
+    part = int(parking.CALL_CARRY_MIB - mib)
+    print(f"staged: commit it. The tree a device call carries is {mib:.1f} MiB: kit parts of {part} MiB fit beside it "
+          f"(KIT_PART={part}M ../shared/gpu-kit/make-kit.sh)" if part > 0 else
+          f"staged: commit it. The tree is {mib:.1f} MiB: no kit part fits beside it; park more (--keep fewer rows)")
+
+
 def _pop_option(args: list[str], name: str, default: str | None) -> str | None:
     """Remove `name VALUE` or `name=VALUE` from args and return the value (the last one given wins)."""
     value = default
@@ -99,7 +131,8 @@ def main(argv: list[str]) -> int:
     if argv[:1] in (["-h"], ["--help"]):
         print(__doc__)
         return 0
-    commands = {"fig2": fig2, "status": status, "results": results, "tidy": tidy, "victim": victim}
+    commands = {"fig2": fig2, "status": status, "results": results, "tidy": tidy, "victim": victim, "park": park,
+                "unpark": unpark}
     if argv[:1] and argv[0] in commands:
         return run_cli(lambda: tyro.cli(commands[argv[0]], args=argv[1:]))
     if len(argv) < 2 or argv[1].startswith("-"):

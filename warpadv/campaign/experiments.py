@@ -26,7 +26,7 @@ from typing import Literal
 
 from ..errors import UserError
 from ..simulation.config import REWARD_SETS
-from . import ledger
+from . import ledger, parking
 
 Stage = Literal["all", "attack", "finetune"]
 VICTIM_SEED = 1
@@ -235,6 +235,42 @@ def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "fi
             *r.finetune, *flags]
 
 
+def needs(table: str, name: str, root: str | Path, seed: int = VICTIM_SEED) -> list[Path]:
+    """The stage folders whose checkpoints one row's stages train on: its own Stage I, or the victim, its adversary
+    and its finetune."""
+    r, root = row(table, name), Path(root)
+    if r.adversary is None:
+        return [stage1_dir(root, seed)]
+    return [stage1_dir(root), adversary_dir(root, r.adversary, seed)] + (
+        [finetune_dir(root, name, seed)] if r.finetune is not None else [])
+
+
+def keep_dirs(root: str | Path, keep: Sequence[str]) -> list[Path]:
+    """The folders under root that `paper.py park --keep` keeps: each row given as table:row[:seed] (what its stages
+    train on, `needs`), or each folder relative to root (every run under it: `finetune` keeps all the finetunes)."""
+    dirs = []
+    for k in keep:
+        if ":" in k:
+            table, name, *rest = k.split(":")
+            if len(rest) > 1 or (rest and not rest[0].isdigit()):
+                raise UserError(f"--keep {k} is neither table:row[:seed] nor a folder: write it like table5:ours:1 "
+                                "or finetune/ours")
+            dirs += needs(table, name, root, int(rest[0]) if rest else VICTIM_SEED)
+        elif not (Path(root) / k).is_dir():
+            raise UserError(f"--keep {k} is no folder under {root}: give a stage folder like stage1/seed1 or "
+                            "adversary/full, or a row like table5:ours:1")
+        else:
+            dirs.append(Path(root) / k)
+    return dirs
+
+
+def park(root: str | Path, keep: Sequence[str]) -> list[str]:
+    """Park the checkpoint of every finished run under root that the rows or folders of `keep` do not need."""
+    kept = keep_dirs(root, keep)
+    return parking.park(root, kept, [Path(root) / e["run"] / f"seed{e['seed']}" for e in ledger.ledger(root)
+                                     if e["finished"] and not e["parked"]])
+
+
 def still_to_run(root: str | Path, seed: int = VICTIM_SEED) -> dict[str, list[str]]:
     """Each table's stage folders (relative to root) that hold no finished run of `seed` yet, in the table's
     order: Stage I, then each row's adversary (once, where rows share it), then its finetune."""
@@ -259,6 +295,10 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
     larger --iterations (pass 2). Flags go to every stage trained; `rewards` (--reward-weights) must match
     the root's set, which its first command records."""
     r, root, seed = row(table, name), Path(root), seed_of(flags)
+    given = {stage1_dir(root)} if r.adversary and _has(flags, "--victim") else set()  # not this root's to restore
+    given |= {adversary_dir(root, r.adversary, seed)} if r.adversary and _has(flags, "--adversary") else set()
+    for restored in parking.restore(root, [d for d in needs(table, name, root, seed) if d not in given]):
+        print(f"unparked {restored} (staged: commit it with this row's results)")
     if _has(flags, "--reward-weights"):
         raise UserError("pass --reward-weights before the task flags, as paper.py's own option: the root records it")
     if r.adversary is None and stage != "all":
@@ -342,7 +382,7 @@ def table5_policies(root: str | Path, seed: int = VICTIM_SEED) -> list[dict]:
               for name, r in TABLES["table5"].items()]
     wanted.append(("adversary", "Ours' adversary", f"adversary/{TABLES['table5']['ours'].adversary}"))
     return [{"row": name, "label": label, "checkpoint": Path(root) / e["checkpoint"], "finished": e["finished"]}
-            for name, label, run in wanted if (e := runs.get((run, seed))) and e["checkpoint"]]
+            for name, label, run in wanted if (e := runs.get((run, seed))) and e["checkpoint"] and not e["parked"]]
 
 
 def stage1_policies(roots: Sequence[str | Path], seed: int = VICTIM_SEED) -> list[dict]:
@@ -352,7 +392,8 @@ def stage1_policies(roots: Sequence[str | Path], seed: int = VICTIM_SEED) -> lis
     for root in map(Path, roots):
         found += [{"row": f"{root.name}_stage1", "label": f"{root.name}'s Stage I",
                    "checkpoint": root / e["checkpoint"], "finished": e["finished"]}
-                  for e in ledger.ledger(root) if e["run"] == "stage1" and e["seed"] == seed and e["checkpoint"]]
+                  for e in ledger.ledger(root) if e["run"] == "stage1" and e["seed"] == seed and e["checkpoint"]
+                  and not e["parked"]]
     return found
 
 

@@ -23,6 +23,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from ..errors import UserError
+from . import parking
 
 CURVES = {
     "terrain_level": "/curriculum/terrain_level",
@@ -116,6 +117,7 @@ def ledger(root: str | Path) -> list[dict]:
         progress = read_progress(run)
         chunks = progress.get("chunks", [])
         newest = _newest(run)
+        parked = parking.parked_in(root, run)
         summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() else {}
         task = json.loads((run / "task.json").read_text()) if (run / "task.json").is_file() else {}
         entries.append({
@@ -130,7 +132,8 @@ def ledger(root: str | Path) -> list[dict]:
             "devices": sorted({c["device_name"] for c in chunks}),
             "dates": sorted({c["date"] for c in chunks}),
             "command": "python scripts/train.py " + " ".join(progress["args"]),
-            "checkpoint": str(newest.relative_to(root)) if newest else None,
+            "checkpoint": str(newest.relative_to(root)) if newest else parked[0] if parked else None,
+            "parked": parked[1]["commit"] if parked and not newest else None,
             "plateau_iteration": min((c["plateau_iteration"] for c in chunks if c.get("plateau_iteration")
                                       is not None), default=None),
             "count_per_step": tail_mean(run, "count_per_step"),
@@ -182,7 +185,7 @@ def status_table(entries: list[dict]) -> str:
         lines.append(f"| {e['run']} | {e['seed']} | {e['reward_weights']} | {done} | {', '.join(e['devices']) or '–'} | "
                      f"{', '.join(e['dates']) or '–'} | {_fmt(e['count_per_step'])} | {_fmt(e['episode_metric'])} | "
                      f"{_fmt(e['terrain_level'])} | {_fmt(e['lin_vel_error'])} | {_fmt(e['env_steps_per_s'])} | "
-                     f"{e['checkpoint'] or '–'} |")
+                     f"{e['checkpoint'] or '–'}{f' (parked: commit {p[:12]})' if (p := e.get('parked')) else ''} |")
     for e in entries:
         if by_type := e.get("terrain_level_by_type"):
             lines.append(f"\nterrain level by type at the end of {e['run']}/seed{e['seed']}: "
@@ -308,6 +311,10 @@ def train_stage(args: list[str]) -> dict:
             return json.loads((log_dir / "summary.json").read_text())
         progress["args"] = args
         newest = _newest(log_dir)
+        if newest is None and progress["done"] > 0:  # a fresh start here would silently throw its iterations away
+            raise UserError(f"{log_dir} has trained {progress['done']} iterations but holds no checkpoint: if it is "
+                            f"parked, run `python scripts/paper.py unpark --root ROOT --keep RUN` first; else bring "
+                            "its newest model_*.pt back, or delete its progress.json to start afresh")
         fresh_moments = False
         if newest is not None:  # count by checkpoint iterations, as a killed call leaves no summary
             saved = load_checkpoint(newest, "--resume")

@@ -1,0 +1,132 @@
+"""Parked checkpoints (warpadv/campaign/parking.py): finished runs' files out of the tree a device call carries,
+back from git history when a row needs them."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from warpadv.campaign import experiments, ledger, parking
+from warpadv.errors import UserError
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNS = ("stage1/seed1", "adversary/full/seed1", "adversary/shi/seed1", "finetune/ours/seed1")
+
+
+def _git(repo: Path, *args: str) -> str:
+    return subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, check=True).stdout
+
+
+@pytest.fixture
+def campaign(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A committed campaign root of four finished runs (a checkpoint of distinct bytes each) and one in progress."""
+    monkeypatch.chdir(tmp_path)
+    _git(tmp_path, "init", "-q")
+    _git(tmp_path, "config", "user.email", "ci@warpadv")
+    _git(tmp_path, "config", "user.name", "ci")
+    root = Path("camp")
+    for i, run in enumerate((*RUNS, "adversary/no_rnd/seed1")):
+        (root / run).mkdir(parents=True)
+        done = i < len(RUNS)
+        (root / run / "progress.json").write_text(json.dumps({
+            "args": ["--task", "attack"], "target": 4, "first": 0, "done": 4 if done else 2, "finished": done,
+            "chunks": []}))
+        (root / run / f"model_{3 if done else 1}.pt").write_bytes(bytes([i]) * (1000 + i))
+    (root / "campaign.json").write_text(json.dumps({"reward_weights": "paper"}))
+    _git(tmp_path, "add", "-A")
+    _git(tmp_path, "commit", "-qm", "campaign")
+    return root
+
+
+def test_park_keeps_what_the_rows_train_on_and_unpark_brings_back_the_same_bytes(campaign: Path) -> None:
+    before = {run: (campaign / run / "model_3.pt").read_bytes() for run in RUNS}
+    parked = experiments.park(campaign, ["table5:shi:1"])
+    # Shi's row trains on the victim and its own adversary; the run in progress is never parked
+    assert parked == ["adversary/full/seed1/model_3.pt", "finetune/ours/seed1/model_3.pt"]
+    assert not (campaign / "adversary/full/seed1/model_3.pt").exists()
+    assert (campaign / "stage1/seed1/model_3.pt").is_file()
+    assert (campaign / "adversary/no_rnd/seed1/model_1.pt").is_file()
+    staged = _git(Path.cwd(), "status", "--porcelain").splitlines()
+    assert sorted(staged) == ["A  camp/parked.json", "D  camp/adversary/full/seed1/model_3.pt",
+                              "D  camp/finetune/ours/seed1/model_3.pt"]
+    head = _git(Path.cwd(), "rev-parse", "HEAD").strip()
+    assert parking.read_parked(campaign)["adversary/full/seed1/model_3.pt"]["commit"] == head
+    _git(Path.cwd(), "commit", "-qm", "park")
+
+    entries = {e["run"]: e for e in ledger.ledger(campaign)}
+    assert entries["adversary/full"]["parked"] == head and entries["adversary/shi"]["parked"] is None
+    assert entries["adversary/full"]["checkpoint"] == "adversary/full/seed1/model_3.pt"
+    table = ledger.status_table(list(entries.values()))
+    assert f"adversary/full/seed1/model_3.pt (parked: commit {head[:12]})" in table
+    assert [p["row"] for p in experiments.table5_policies(campaign)] == ["baseline"]  # Ours' finetune is parked
+
+    assert parking.unpark(campaign, [campaign / "finetune"]) == ["finetune/ours/seed1/model_3.pt"]
+    assert (campaign / "finetune/ours/seed1/model_3.pt").read_bytes() == before["finetune/ours/seed1"]
+    assert list(parking.read_parked(campaign)) == ["adversary/full/seed1/model_3.pt"]
+    assert parking.unpark(campaign) == ["adversary/full/seed1/model_3.pt"]
+    assert not (campaign / parking.PARKED).exists()
+    _git(Path.cwd(), "commit", "-qm", "unpark")
+    assert _git(Path.cwd(), "diff", "--stat", "HEAD~2", "HEAD") == ""  # the tree is the one parked, to the byte
+
+
+def test_park_refuses_a_checkpoint_not_committed_as_it_is(campaign: Path) -> None:
+    (campaign / "finetune/ours/seed1/model_3.pt").write_bytes(b"trained on since")
+    with pytest.raises(UserError, match="differs from the last commit or is not committed: commit it first"):
+        experiments.park(campaign, ["table5:shi:1"])
+
+
+def test_a_row_restores_its_parked_checkpoints_where_git_is_and_says_what_to_run_where_it_is_not(
+        campaign: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
+    experiments.park(campaign, ["adversary/shi"])
+    _git(Path.cwd(), "commit", "-qm", "park")
+    assert experiments.needs("table5", "ours", campaign) == [
+        campaign / "stage1/seed1", campaign / "adversary/full/seed1", campaign / "finetune/ours/seed1"]
+    device = tmp_path_factory.mktemp("device")  # what a device call gets: the tree, without git's history
+    shutil.copytree(campaign, device / "camp")
+    with pytest.raises(UserError, match=r"parked \(in commit .*\) and this checkout has no git history: run "
+                                        r"`python scripts/paper.py unpark --root .*device.*/camp --keep"):
+        parking.restore(device / "camp", experiments.needs("table5", "ours", device / "camp"))
+    restored = parking.restore(campaign, experiments.needs("table5", "ours", campaign))
+    assert restored == ["adversary/full/seed1/model_3.pt", "finetune/ours/seed1/model_3.pt", "stage1/seed1/model_3.pt"]
+    assert parking.restore(campaign, experiments.needs("table5", "ours", campaign)) == []
+
+
+def test_keep_names_rows_or_folders_and_bad_ones_in_one_line(campaign: Path) -> None:
+    assert experiments.keep_dirs(campaign, ["table5:baseline", "finetune"]) == [campaign / "stage1/seed1",
+                                                                                campaign / "finetune"]
+    with pytest.raises(UserError, match="--keep adversary/nope is no folder under camp"):
+        experiments.keep_dirs(campaign, ["adversary/nope"])
+    with pytest.raises(UserError, match="--keep table5:ours:x is neither table:row"):
+        experiments.keep_dirs(campaign, ["table5:ours:x"])
+    with pytest.raises(UserError, match="unknown table5 row 'nope'"):
+        experiments.keep_dirs(campaign, ["table5:nope"])
+
+
+def test_a_run_with_iterations_but_no_checkpoint_is_not_restarted_from_scratch(tmp_path: Path) -> None:
+    log_dir = tmp_path / "stage1" / "seed1"
+    log_dir.mkdir(parents=True)
+    args = ["--task", "locomotion", "--log-dir", str(log_dir), "--iterations", "8"]
+    (log_dir / "progress.json").write_text(json.dumps({"args": args, "target": 8, "first": 0, "done": 4,
+                                                       "finished": False, "chunks": []}))
+    with pytest.raises(UserError, match="has trained 4 iterations but holds no checkpoint: if it is parked, run "
+                                        "`python scripts/paper.py unpark"):
+        ledger.train_stage(args)
+
+
+def test_paper_py_park_prints_the_tree_a_call_carries_and_needs_keep(campaign: Path) -> None:
+    cli = [sys.executable, str(ROOT / "scripts" / "paper.py")]
+    refused = subprocess.run([*cli, "park", "--root", "camp"], capture_output=True, text=True)
+    assert refused.returncode != 0 and "park needs --keep" in refused.stderr
+    assert (campaign / "finetune/ours/seed1/model_3.pt").is_file()  # nothing moved
+    done = subprocess.run([*cli, "park", "--root", "camp", "--keep", "table5:ours:1"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    mib = parking.travelling_mib(Path.cwd())
+    assert done.stdout.splitlines() == ["parked adversary/shi/seed1/model_3.pt",
+                                        f"staged: commit it. The tree a device call carries is {mib:.1f} MiB: kit "
+                                        f"parts of {int(60 - mib)} MiB fit beside it (KIT_PART={int(60 - mib)}M "
+                                        "../shared/gpu-kit/make-kit.sh)"]

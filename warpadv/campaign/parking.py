@@ -1,0 +1,147 @@
+"""Parked checkpoints: finished runs' files that leave the tree every device call carries, kept in git's history.
+
+A device call carries the whole tracked tree, and the kit's parts fill what is left of 64 MiB: so the checkpoints
+that no coming call trains on or evaluates should not travel. `park` takes such a checkpoint (of a finished run,
+committed as it is) out of the tree with `git rm` and records its blob and commit in ROOT/parked.json; `unpark`
+writes it back from git's objects and stages it, so the commit that follows brings it back unchanged (the same
+blob: the repository does not grow). The ledger shows a parked checkpoint where it lives, and a row that needs one
+restores it first where git is at hand (`restore`), or says in one line what to run where it is not (a device).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+from ..errors import UserError
+
+PARKED = "parked.json"
+"""ROOT/parked.json: each parked checkpoint's path (relative to the root) -> its blob, commit, bytes and date."""
+CALL_CARRY_MIB = 60
+"""What one device call may carry, tree and kit part together, with 4 MiB of the 64 to spare."""
+
+
+def _git(root: Path, *args: str, text: bool = True) -> str | bytes:
+    try:
+        done = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=text, check=False)
+    except FileNotFoundError:
+        raise UserError("git is not installed: park and unpark need the repository's history (install git)") from None
+    if done.returncode != 0:
+        err = (done.stderr if text else done.stderr.decode(errors="replace")).strip()
+        raise UserError(f"git {' '.join(args[:2])} failed under {root}: {err.splitlines()[-1] if err else ''} (park "
+                        "and unpark run in a checkout of the repository, with its history)")
+    return done.stdout.strip() if text else done.stdout
+
+
+def read_parked(root: str | Path) -> dict[str, dict]:
+    path = Path(root) / PARKED
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _write_parked(root: Path, records: dict[str, dict]) -> None:
+    path = root / PARKED
+    if records:
+        path.write_text(json.dumps(dict(sorted(records.items())), indent=1) + "\n")
+    elif path.is_file():
+        path.unlink()
+
+
+def _stage_record(root: Path) -> None:
+    """Stage ROOT/parked.json as it now is: written, or gone once nothing is parked."""
+    if (root / PARKED).is_file():
+        _git(root, "add", "--", PARKED)
+    else:
+        _git(root, "rm", "-q", "--cached", "--ignore-unmatch", "--", PARKED)
+
+
+def parked_in(root: str | Path, run: Path) -> tuple[str, dict] | None:
+    """The parked checkpoint of one run folder, as (path relative to root, record), else None."""
+    rel = Path(run).resolve().relative_to(Path(root).resolve())
+    found = [(p, r) for p, r in read_parked(root).items() if Path(p).parent == rel]
+    return found[-1] if found else None
+
+
+def _kept(run: Path, keep: Iterable[Path]) -> bool:
+    return any(run == k or k in run.parents for k in keep)
+
+
+def park(root: str | Path, keep: Iterable[str | Path], finished_runs: Iterable[Path]) -> list[str]:
+    """`git rm` the checkpoint of every finished run (finished_runs: their folders) outside the folders kept, once
+    it is committed unchanged; record where its blob lives. Folders are paths as given (relative to the working
+    directory, like root). Returns the parked paths, relative to the root."""
+    root = Path(root).resolve()
+    keep = [Path(k).resolve() for k in keep]
+    head = _git(root, "rev-parse", "HEAD")
+    records, parked = read_parked(root), []
+    for run in sorted(Path(r).resolve() for r in finished_runs):
+        if _kept(run, keep):
+            continue
+        for checkpoint in sorted(run.glob("model_*.pt")):
+            rel = checkpoint.relative_to(root).as_posix()
+            if _git(root, "status", "--porcelain", "--", str(checkpoint)):
+                raise UserError(f"{checkpoint} differs from the last commit or is not committed: commit it first "
+                                "(git history is where a parked checkpoint lives), then park")
+            records[rel] = {"blob": _git(root, "rev-parse", f"HEAD:./{rel}"), "commit": head,
+                            "bytes": checkpoint.stat().st_size, "date": time.strftime("%Y-%m-%d", time.gmtime())}
+            _git(root, "rm", "-q", "--", str(checkpoint))
+            parked.append(rel)
+    _write_parked(root, records)
+    _stage_record(root)
+    return parked
+
+
+def unpark(root: str | Path, runs: Iterable[str | Path] | None = None) -> list[str]:
+    """Write back from git's objects, and stage, every parked checkpoint under the folders given (paths, like root;
+    all of them for None). Returns the paths restored, relative to the root."""
+    root = Path(root).resolve()
+    wanted = None if runs is None else [Path(r).resolve() for r in runs]
+    records, restored = read_parked(root), []
+    for rel, record in list(records.items()):
+        path = root / rel
+        if wanted is not None and not _kept(path.parent, wanted):
+            continue
+        data = _git(root, "cat-file", "blob", record["blob"], text=False)
+        if len(data) != record["bytes"] or (len(record["blob"]) == 40 and hashlib.sha1(
+                b"blob %d\0" % len(data) + data).hexdigest() != record["blob"]):
+            raise UserError(f"git's blob {record['blob']} is not {rel} as it was parked: restore it from commit "
+                            f"{record['commit']} by hand (git show {record['commit']}:<path>)")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(path.name + ".partial")
+        partial.write_bytes(data)
+        partial.replace(path)
+        _git(root, "add", "--", str(path))
+        del records[rel]
+        restored.append(rel)
+    _write_parked(root, records)
+    _stage_record(root)
+    return restored
+
+
+def restore(root: str | Path, runs: Iterable[Path]) -> list[str]:
+    """Make sure the checkpoints of these run folders are in the tree before a row trains on them: unpark them
+    where git's history is at hand, else stop in one line that says what to run where it is."""
+    root = Path(root)
+    missing = [p for run in runs if (p := parked_in(root, run))]
+    if not missing:
+        return []
+    try:
+        _git(root, "cat-file", "-e", missing[0][1]["blob"])
+    except UserError:
+        names = " ".join(str(Path(p).parent) for p, _ in missing)
+        raise UserError(f"{', '.join(p for p, _ in missing)} parked (in commit {missing[0][1]['commit'][:12]}) and "
+                        f"this checkout has no git history: run `python scripts/paper.py unpark --root {root} "
+                        f"--keep {names}` in the repository before the call") from None
+    return unpark(root, [root / Path(p).parent for p, _ in missing])
+
+
+def travelling_mib(repo: str | Path) -> float:
+    """What every device call carries of this checkout: its tracked files and the untracked ones git does not
+    ignore, in MiB."""
+    top = Path(_git(Path(repo), "rev-parse", "--show-toplevel"))
+    listed = _git(top, "ls-files", "-z", "--cached", "--others", "--exclude-standard", text=False)
+    files = {top / f.decode() for f in listed.split(b"\0") if f}
+    return sum(f.stat().st_size for f in files if f.is_file()) / 2**20
