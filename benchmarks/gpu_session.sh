@@ -3,7 +3,9 @@
 # Everything returned goes to $OUT (at most 8 files of 16 MB); work dirs live in /tmp/gpu on the device machine.
 # A fresh machine's calls, back to back (it goes back after 30 s idle), the kit from ../shared/gpu-kit/make-kit.sh
 # with KIT_PART = 60 MiB less the tracked tree (`git ls-files -z | xargs -0 du -cm | tail -1`), since one call carries
-# at most 64 MiB and the committed campaign checkpoints grow the tree (30M parts: 7 parts, a tree up to 30 MiB):
+# at most 64 MiB and the committed campaign checkpoints grow the tree (30M parts: 7 parts, a tree up to 30 MiB);
+# `python scripts/paper.py park --root ROOT --keep $ROWS` (then commit) takes the finished checkpoints those rows do
+# not train on out of the tree, and prints the tree and the kit part that fits beside it:
 #   1. carry .devkit/kit.tar.part00 and .devkit/ppo_whl: move the part to /tmp/kit, pip install ppo_whl into
 #      /tmp/ppo_site, run benchmarks/ppo_update_bench.py (needs no kit: a GPU number even if the machine goes)
 #   2.. the next parts;  the last part + install-kit.sh (+ .warpcache.tgz), then `checks cache pack` on a GPU kind
