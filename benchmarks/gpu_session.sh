@@ -171,6 +171,9 @@ policies = table5_policies(root) if eval_set == "table5" else stage1_policies(ro
 if not policies:
     print(f"eval: no {eval_set} policy trained yet under {root if eval_set == 'table5' else ' '.join(roots)}", file=sys.stderr)
 for p in policies:
+    if p["parked"]:  # out of the tree this call carries: `paper.py unpark` it before the call to evaluate it
+        print(f"eval: {p['label']} ({p['row']}) is parked in commit {p['parked'][:12]}: left out", file=sys.stderr)
+        continue
     print(f"eval: {p['label']} ({p['row']}) is {'' if p['finished'] else 'not '}finished: {p['checkpoint']}", file=sys.stderr)
     print(f"{p['row']}\n{p['checkpoint']}")
 if eval_set == "stage1":

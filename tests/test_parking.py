@@ -63,7 +63,8 @@ def test_park_keeps_what_the_rows_train_on_and_unpark_brings_back_the_same_bytes
     assert entries["adversary/full"]["checkpoint"] == "adversary/full/seed1/model_3.pt"
     table = ledger.status_table(list(entries.values()))
     assert f"adversary/full/seed1/model_3.pt (parked: commit {head[:12]})" in table
-    assert [p["row"] for p in experiments.table5_policies(campaign)] == ["baseline"]  # Ours' finetune is parked
+    assert [(p["row"], p["parked"]) for p in experiments.table5_policies(campaign)] == [
+        ("baseline", None), ("ours", head), ("adversary", head)]  # gpu_session.sh's eval leaves the parked ones out
 
     assert parking.unpark(campaign, [campaign / "finetune"]) == ["finetune/ours/seed1/model_3.pt"]
     assert (campaign / "finetune/ours/seed1/model_3.pt").read_bytes() == before["finetune/ours/seed1"]

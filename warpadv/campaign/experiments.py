@@ -376,13 +376,14 @@ def seeds(stage_dir: Path) -> list[int]:
 def table5_policies(root: str | Path, seed: int = VICTIM_SEED) -> list[dict]:
     """Table V's policies trained so far under root, in the paper's order: Baseline (Stage I) and each row's
     finetune, as {"row", "label", "checkpoint" (its newest), "finished"}; with the adversary of Ours (the
-    attacks Table V's policies face) as {"row": "adversary", ...} last, where it exists."""
+    attacks Table V's policies face) as {"row": "adversary", ...} last, where it exists. A parked one's "parked" is
+    the commit that holds it (None where it is in the tree)."""
     runs = {(e["run"], e["seed"]): e for e in ledger.ledger(root)}
     wanted = [(name, r.label, "stage1" if r.adversary is None else f"finetune/{name}")
               for name, r in TABLES["table5"].items()]
     wanted.append(("adversary", "Ours' adversary", f"adversary/{TABLES['table5']['ours'].adversary}"))
-    return [{"row": name, "label": label, "checkpoint": Path(root) / e["checkpoint"], "finished": e["finished"]}
-            for name, label, run in wanted if (e := runs.get((run, seed))) and e["checkpoint"] and not e["parked"]]
+    return [{"row": name, "label": label, "checkpoint": Path(root) / e["checkpoint"], "finished": e["finished"],
+             "parked": e["parked"]} for name, label, run in wanted if (e := runs.get((run, seed))) and e["checkpoint"]]
 
 
 def stage1_policies(roots: Sequence[str | Path], seed: int = VICTIM_SEED) -> list[dict]:
@@ -391,9 +392,8 @@ def stage1_policies(roots: Sequence[str | Path], seed: int = VICTIM_SEED) -> lis
     found = []
     for root in map(Path, roots):
         found += [{"row": f"{root.name}_stage1", "label": f"{root.name}'s Stage I",
-                   "checkpoint": root / e["checkpoint"], "finished": e["finished"]}
-                  for e in ledger.ledger(root) if e["run"] == "stage1" and e["seed"] == seed and e["checkpoint"]
-                  and not e["parked"]]
+                   "checkpoint": root / e["checkpoint"], "finished": e["finished"], "parked": e["parked"]}
+                  for e in ledger.ledger(root) if e["run"] == "stage1" and e["seed"] == seed and e["checkpoint"]]
     return found
 
 
