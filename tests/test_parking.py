@@ -77,8 +77,11 @@ def test_park_keeps_what_the_rows_train_on_and_unpark_brings_back_the_same_bytes
 
 def test_park_refuses_a_checkpoint_not_committed_as_it_is(campaign: Path) -> None:
     (campaign / "finetune/ours/seed1/model_3.pt").write_bytes(b"trained on since")
-    with pytest.raises(UserError, match="differs from the last commit or is not committed: commit it first"):
+    with pytest.raises(UserError, match="model_3.pt is not committed as it is: commit it first"):
         experiments.park(campaign, ["table5:shi:1"])
+    # checked before any left: adversary/full, parked first otherwise, is still in the tree and nothing is staged
+    assert _git(Path.cwd(), "status", "--porcelain").splitlines() == [" M camp/finetune/ours/seed1/model_3.pt"]
+    assert not (campaign / parking.PARKED).exists()
 
 
 def test_a_row_restores_its_parked_checkpoints_where_git_is_and_says_what_to_run_where_it_is_not(
@@ -89,7 +92,7 @@ def test_a_row_restores_its_parked_checkpoints_where_git_is_and_says_what_to_run
         campaign / "stage1/seed1", campaign / "adversary/full/seed1", campaign / "finetune/ours/seed1"]
     device = tmp_path_factory.mktemp("device")  # what a device call gets: the tree, without git's history
     shutil.copytree(campaign, device / "camp")
-    with pytest.raises(UserError, match=r"parked \(in commit .*\) and this checkout has no git history: run "
+    with pytest.raises(UserError, match=r"parked \(in commit .*\) and this checkout's git history lacks them: run "
                                         r"`python scripts/paper.py unpark --root .*device.*/camp --keep"):
         parking.restore(device / "camp", experiments.needs("table5", "ours", device / "camp"))
     restored = parking.restore(campaign, experiments.needs("table5", "ours", campaign))
@@ -131,3 +134,30 @@ def test_paper_py_park_prints_the_tree_a_call_carries_and_needs_keep(campaign: P
                                         f"staged: commit it. The tree a device call carries is {mib:.1f} MiB: kit "
                                         f"parts of {int(60 - mib)} MiB fit beside it (KIT_PART={int(60 - mib)}M "
                                         "../shared/gpu-kit/make-kit.sh)"]
+
+
+def test_a_record_superseded_by_a_checkpoint_trained_since_is_never_written_over_it(campaign: Path) -> None:
+    experiments.park(campaign, ["table5:shi:1"])
+    _git(Path.cwd(), "commit", "-qm", "park")
+    retrained = campaign / "finetune/ours/seed1/model_7.pt"  # trained afresh since (progress.json deleted)
+    retrained.write_bytes(b"new weights")
+    assert [e["parked"] for e in ledger.ledger(campaign) if e["run"] == "finetune/ours"] == [None]
+    assert parking.restore(campaign, [campaign / "finetune/ours/seed1"]) == []
+    assert parking.unpark(campaign) == ["adversary/full/seed1/model_3.pt"]  # the stale record dropped, not written
+    assert sorted(p.name for p in retrained.parent.glob("model_*.pt")) == ["model_7.pt"]
+    assert retrained.read_bytes() == b"new weights" and not (campaign / parking.PARKED).exists()
+
+
+def test_each_stage_restores_only_what_it_trains_on(campaign: Path) -> None:
+    root = campaign
+    assert experiments.stage_reads("table5", "ours", "attack", root) == [root / "stage1/seed1",
+                                                                         root / "adversary/full/seed1"]
+    assert experiments.stage_reads("table5", "ours", "finetune", root, flags=["--victim", "v.pt"]) == [
+        root / "adversary/full/seed1", root / "finetune/ours/seed1"]
+    assert experiments.stage_reads("table4", "full", "locomotion", root, seed=2) == [root / "stage1/seed2"]
+    log_dir = root / "adversary/full/seed1"  # finished at 4 of 4: a rerun only says so, and needs nothing back
+    args = ["--task", "attack", "--log-dir", str(log_dir), "--iterations", "4"]
+    assert not ledger.would_train(args)
+    assert ledger.would_train([*args[:-1], "6"])  # pass 2: a larger target trains on
+    assert not ledger.would_train([*args[:-1], "3"])
+    assert ledger.would_train(["--task", "attack", "--log-dir", str(root / "adversary/no_rnd/seed1")])  # in progress

@@ -235,14 +235,26 @@ def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "fi
             *r.finetune, *flags]
 
 
-def needs(table: str, name: str, root: str | Path, seed: int = VICTIM_SEED) -> list[Path]:
-    """The stage folders whose checkpoints one row's stages train on: its own Stage I, or the victim, its adversary
-    and its finetune."""
+def stage_reads(table: str, name: str, stage: Literal["locomotion", "attack", "finetune"], root: str | Path,
+                seed: int = VICTIM_SEED, flags: Sequence[str] = ()) -> list[Path]:
+    """The stage folders whose checkpoints one stage of a row trains on: its own (a resume), and the victim's and,
+    for a finetune, its adversary's, unless flags name another (--victim, --adversary)."""
     r, root = row(table, name), Path(root)
-    if r.adversary is None:
+    if stage == "locomotion":
         return [stage1_dir(root, seed)]
-    return [stage1_dir(root), adversary_dir(root, r.adversary, seed)] + (
-        [finetune_dir(root, name, seed)] if r.finetune is not None else [])
+    victim = [] if _has(flags, "--victim") else [stage1_dir(root)]
+    if stage == "attack":
+        return [*victim, adversary_dir(root, r.adversary, seed)]
+    adversary = [] if _has(flags, "--adversary") else [adversary_dir(root, r.adversary, seed)]
+    return [*victim, *adversary, finetune_dir(root, name, seed)]
+
+
+def needs(table: str, name: str, root: str | Path, seed: int = VICTIM_SEED) -> list[Path]:
+    """The stage folders whose checkpoints a row's stages train on: its own Stage I, or the victim, its adversary
+    and its finetune."""
+    r = row(table, name)
+    stages = ["locomotion"] if r.adversary is None else ["attack"] + (["finetune"] if r.finetune is not None else [])
+    return list(dict.fromkeys(d for s in stages for d in stage_reads(table, name, s, root, seed)))
 
 
 def keep_dirs(root: str | Path, keep: Sequence[str]) -> list[Path]:
@@ -295,10 +307,6 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
     larger --iterations (pass 2). Flags go to every stage trained; `rewards` (--reward-weights) must match
     the root's set, which its first command records."""
     r, root, seed = row(table, name), Path(root), seed_of(flags)
-    given = {stage1_dir(root)} if r.adversary and _has(flags, "--victim") else set()  # not this root's to restore
-    given |= {adversary_dir(root, r.adversary, seed)} if r.adversary and _has(flags, "--adversary") else set()
-    for restored in parking.restore(root, [d for d in needs(table, name, root, seed) if d not in given]):
-        print(f"unparked {restored} (staged: commit it with this row's results)")
     if _has(flags, "--reward-weights"):
         raise UserError("pass --reward-weights before the task flags, as paper.py's own option: the root records it")
     if r.adversary is None and stage != "all":
@@ -317,6 +325,9 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
     for s in stages:
         args = stage_args(table, name, s, root, flags, rewards)
         print("$ python scripts/train.py " + shlex.join(args))
+        if ledger.would_train(args):  # what it trains on back in the tree, where it was parked
+            for restored in parking.restore(root, stage_reads(table, name, s, root, seed, flags)):
+                print(f"unparked {restored} (staged: commit it with this row's results)")
         summaries.append(ledger.train_stage(args))
         if s == "attack" and "finetune" in stages and not ledger.finished(adversary_dir(root, r.adversary, seed)):
             print(f"{table} {name}: adversary '{r.adversary}' not finished yet; its finetune waits for the next call")

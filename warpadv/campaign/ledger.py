@@ -280,20 +280,36 @@ def _only_writer(log_dir: Path) -> Iterator[None]:
         yield
 
 
+def _task(args: list[str]):
+    """The task of train.py's args (`--task NAME ...`), validated: bad input fails here, before a folder changes."""
+    import tyro
+
+    from ..tasks import TASKS  # here, not at the top: `paper.py status` and `tidy` need no torch
+
+    task = tyro.cli(TASKS[args[1]], args=args[2:])
+    task.validate()
+    return task
+
+
+def would_train(args: list[str]) -> bool:
+    """Whether train_stage(args) trains, rather than saying its folder finished already."""
+    task = _task(args)
+    progress = read_progress(Path(task.log_dir))
+    if progress is None:
+        return True
+    return progress["done"] < task.iterations if task.iterations != progress["target"] else not progress["finished"]
+
+
 def train_stage(args: list[str]) -> dict:
     """Train one stage; a stage cut short earlier (time limit, killed) resumes from its newest checkpoint for
     the iterations it still has to run, so a row split over GPU calls learns what one long run would. A larger
     --iterations extends a finished stage (an adversary's or finetune's with fresh Adam moments, since tidy_run
     dropped its own: not exactly what one long run would learn, and its chunk record says so); other flags than
     the folder's run are refused in one line."""
-    import tyro
-
     from ..learning.train import train  # here, not at the top: `paper.py status` and `tidy` need no torch
     from ..policies.checkpoint import load_checkpoint
-    from ..tasks import TASKS
 
-    task = tyro.cli(TASKS[args[1]], args=args[2:])
-    task.validate()  # bad input fails here, before this folder's record changes
+    task = _task(args)
     log_dir = Path(task.log_dir)
     with _only_writer(log_dir):
         progress = read_progress(log_dir)
@@ -312,9 +328,11 @@ def train_stage(args: list[str]) -> dict:
         progress["args"] = args
         newest = _newest(log_dir)
         if newest is None and progress["done"] > 0:  # a fresh start here would silently throw its iterations away
+            root = next((p for p in log_dir.parents if (p / "campaign.json").is_file()), log_dir.parent)
             raise UserError(f"{log_dir} has trained {progress['done']} iterations but holds no checkpoint: if it is "
-                            f"parked, run `python scripts/paper.py unpark --root ROOT --keep RUN` first; else bring "
-                            "its newest model_*.pt back, or delete its progress.json to start afresh")
+                            f"parked, run `python scripts/paper.py unpark --root {root} --keep "
+                            f"{log_dir.relative_to(root)}` first; else bring its newest model_*.pt back, or delete "
+                            "its progress.json to start afresh")
         fresh_moments = False
         if newest is not None:  # count by checkpoint iterations, as a killed call leaves no summary
             saved = load_checkpoint(newest, "--resume")

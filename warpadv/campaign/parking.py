@@ -58,10 +58,19 @@ def _stage_record(root: Path) -> None:
         _git(root, "rm", "-q", "--cached", "--ignore-unmatch", "--", PARKED)
 
 
+def _iteration(path: str | Path) -> int:
+    return int(Path(path).stem.split("_")[1])
+
+
 def parked_in(root: str | Path, run: Path) -> tuple[str, dict] | None:
-    """The parked checkpoint of one run folder, as (path relative to root, record), else None."""
-    rel = Path(run).resolve().relative_to(Path(root).resolve())
-    found = [(p, r) for p, r in read_parked(root).items() if Path(p).parent == rel]
+    """The parked checkpoint of one run folder, as (path relative to root, record), else None: also where the
+    folder holds a checkpoint again (trained afresh since), which supersedes the record."""
+    run = Path(run).resolve()
+    if any(run.glob("model_*.pt")):
+        return None
+    rel = run.relative_to(Path(root).resolve())
+    found = sorted(((p, r) for p, r in read_parked(root).items() if Path(p).parent == rel),
+                   key=lambda f: _iteration(f[0]))
     return found[-1] if found else None
 
 
@@ -76,27 +85,31 @@ def park(root: str | Path, keep: Iterable[str | Path], finished_runs: Iterable[P
     root = Path(root).resolve()
     keep = [Path(k).resolve() for k in keep]
     head = _git(root, "rev-parse", "HEAD")
-    records, parked = read_parked(root), []
-    for run in sorted(Path(r).resolve() for r in finished_runs):
-        if _kept(run, keep):
-            continue
-        for checkpoint in sorted(run.glob("model_*.pt")):
-            rel = checkpoint.relative_to(root).as_posix()
-            if _git(root, "status", "--porcelain", "--", str(checkpoint)):
-                raise UserError(f"{checkpoint} differs from the last commit or is not committed: commit it first "
-                                "(git history is where a parked checkpoint lives), then park")
-            records[rel] = {"blob": _git(root, "rev-parse", f"HEAD:./{rel}"), "commit": head,
-                            "bytes": checkpoint.stat().st_size, "date": time.strftime("%Y-%m-%d", time.gmtime())}
-            _git(root, "rm", "-q", "--", str(checkpoint))
-            parked.append(rel)
-    _write_parked(root, records)
+    chosen = [c for run in sorted(Path(r).resolve() for r in finished_runs) if not _kept(run, keep)
+              for c in sorted(run.glob("model_*.pt"))]
+    for checkpoint in chosen:  # every one checked before any leaves: a refusal leaves the tree as it was
+        if not _git(root, "ls-files", "--", str(checkpoint)) or _git(root, "status", "--porcelain", "--",
+                                                                      str(checkpoint)):
+            raise UserError(f"{checkpoint} is not committed as it is: commit it first (git history is where a parked "
+                            "checkpoint lives), then park")
+    records = read_parked(root)
+    for checkpoint in chosen:
+        rel = checkpoint.relative_to(root).as_posix()
+        for stale in [p for p in records if Path(p).parent == Path(rel).parent]:
+            del records[stale]  # an older parking of this run, superseded by the checkpoint trained since
+        records[rel] = {"blob": _git(root, "rev-parse", f"HEAD:./{rel}"), "commit": head,
+                        "bytes": checkpoint.stat().st_size, "date": time.strftime("%Y-%m-%d", time.gmtime())}
+    _write_parked(root, records)  # the record first: a kill mid-way leaves records of files still in the tree
+    for checkpoint in chosen:
+        _git(root, "rm", "-q", "--", str(checkpoint))
     _stage_record(root)
-    return parked
+    return [c.relative_to(root).as_posix() for c in chosen]
 
 
 def unpark(root: str | Path, runs: Iterable[str | Path] | None = None) -> list[str]:
     """Write back from git's objects, and stage, every parked checkpoint under the folders given (paths, like root;
-    all of them for None). Returns the paths restored, relative to the root."""
+    all of them for None). A record whose folder holds a checkpoint again is dropped, never written over it.
+    Returns the paths restored, relative to the root."""
     root = Path(root).resolve()
     wanted = None if runs is None else [Path(r).resolve() for r in runs]
     records, restored = read_parked(root), []
@@ -104,11 +117,15 @@ def unpark(root: str | Path, runs: Iterable[str | Path] | None = None) -> list[s
         path = root / rel
         if wanted is not None and not _kept(path.parent, wanted):
             continue
+        if any(path.parent.glob("model_*.pt")):  # trained afresh since it was parked: the record is stale
+            del records[rel]
+            continue
         data = _git(root, "cat-file", "blob", record["blob"], text=False)
         if len(data) != record["bytes"] or (len(record["blob"]) == 40 and hashlib.sha1(
                 b"blob %d\0" % len(data) + data).hexdigest() != record["blob"]):
-            raise UserError(f"git's blob {record['blob']} is not {rel} as it was parked: restore it from commit "
-                            f"{record['commit']} by hand (git show {record['commit']}:<path>)")
+            in_repo = path.relative_to(Path(_git(root, "rev-parse", "--show-toplevel"))).as_posix()
+            raise UserError(f"git's blob {record['blob']} is not {rel} as it was parked: restore it by hand "
+                            f"(git show {record['commit'][:12]}:{in_repo} > {in_repo})")
         path.parent.mkdir(parents=True, exist_ok=True)
         partial = path.with_name(path.name + ".partial")
         partial.write_bytes(data)
@@ -129,12 +146,14 @@ def restore(root: str | Path, runs: Iterable[Path]) -> list[str]:
     if not missing:
         return []
     try:
-        _git(root, "cat-file", "-e", missing[0][1]["blob"])
+        for _, record in missing:
+            _git(root, "cat-file", "-e", record["blob"])
     except UserError:
         names = " ".join(str(Path(p).parent) for p, _ in missing)
-        raise UserError(f"{', '.join(p for p, _ in missing)} parked (in commit {missing[0][1]['commit'][:12]}) and "
-                        f"this checkout has no git history: run `python scripts/paper.py unpark --root {root} "
-                        f"--keep {names}` in the repository before the call") from None
+        commits = ", ".join(sorted({r["commit"][:12] for _, r in missing}))
+        raise UserError(f"{', '.join(p for p, _ in missing)} parked (in commit {commits}) and this checkout's git "
+                        f"history lacks them: run `python scripts/paper.py unpark --root {root} --keep {names}` in the "
+                        "repository before the call") from None
     return unpark(root, [root / Path(p).parent for p, _ in missing])
 
 
