@@ -161,3 +161,6 @@ def test_each_stage_restores_only_what_it_trains_on(campaign: Path) -> None:
     assert ledger.would_train([*args[:-1], "6"])  # pass 2: a larger target trains on
     assert not ledger.would_train([*args[:-1], "3"])
     assert ledger.would_train(["--task", "attack", "--log-dir", str(root / "adversary/no_rnd/seed1")])  # in progress
+    # asked before the restore: a parked adversary is no file yet, and that is no error here
+    assert ledger.would_train(["--task", "finetune", "--log-dir", str(root / "finetune/shi/seed1"), "--adversary",
+                               str(root / "adversary/shi/seed1/model_9.pt")])

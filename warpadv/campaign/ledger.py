@@ -281,14 +281,12 @@ def _only_writer(log_dir: Path) -> Iterator[None]:
 
 
 def _task(args: list[str]):
-    """The task of train.py's args (`--task NAME ...`), validated: bad input fails here, before a folder changes."""
+    """The task of train.py's args (`--task NAME ...`), not yet validated (its checkpoints may still be parked)."""
     import tyro
 
     from ..tasks import TASKS  # here, not at the top: `paper.py status` and `tidy` need no torch
 
-    task = tyro.cli(TASKS[args[1]], args=args[2:])
-    task.validate()
-    return task
+    return tyro.cli(TASKS[args[1]], args=args[2:])
 
 
 def would_train(args: list[str]) -> bool:
@@ -310,6 +308,7 @@ def train_stage(args: list[str]) -> dict:
     from ..policies.checkpoint import load_checkpoint
 
     task = _task(args)
+    task.validate()  # bad input fails here, before this folder's record changes
     log_dir = Path(task.log_dir)
     with _only_writer(log_dir):
         progress = read_progress(log_dir)
