@@ -7,7 +7,10 @@
 # `python scripts/paper.py park --root ROOT --keep $ROWS` (then commit) takes the finished checkpoints those rows do
 # not train on out of the tree, and prints the tree and the kit part that fits beside it:
 #   1. carry .devkit/kit.tar.part00 and .devkit/ppo_whl: move the part to /tmp/kit, pip install ppo_whl into
-#      /tmp/ppo_site, run benchmarks/ppo_update_bench.py (needs no kit: a GPU number even if the machine goes)
+#      /tmp/ppo_site, run benchmarks/ppo_update_bench.py (needs no kit: a GPU number even if the machine goes);
+#      ppo_whl is rsl-rl-lib's wheels out of the kit (1.3 MB): mkdir -p .devkit/ppo_whl && cat .devkit/kit.tar.part*
+#      | tar -x -C .devkit/ppo_whl --wildcards './rsl_rl_lib-*' './tensordict-*' './pyvers-*' './cloudpickle-*'
+#      './git*' './smmap-*'
 #   2.. the next parts;  the last part + install-kit.sh (+ .warpcache.tgz), then `checks cache pack` on a GPU kind
 #      not benched yet (else `cudatest paper cache pack`);  `sbs pack` where side by side is still open;
 #   7 and on. `paper pack` (a machine's first one stops at FIRST_PAPER_S=270 s, since a machine taken back mid-call
@@ -31,8 +34,10 @@
 #            0): EVAL_POLICIES="name ckpt ..." (default: each campaign root's newest Stage I checkpoint of seed 1 and the
 #            shipped walker; EVAL_SET=table5: ROOT's Table V rows trained so far, against ROOT's Ours adversary) against
 #            ADVERSARY (default: the shipped one), EVAL_FLAGS to the report; returns report.tgz
-#   cache    Warp's kernel cache into $OUT; join it as `cat warpcache.tgz.part* > .warpcache.tgz` (git-ignored, 10 MB
-#            for the 31 MB cache) and carry .warpcache.tgz with the last kit part: a new machine then skips the compile
+#   cache    Warp's kernel cache into $OUT, and how many of its CUDA modules this machine compiled (those with a .cu
+#            source: the carried cache holds binaries alone); join it as `cat warpcache.tgz.part* > .warpcache.tgz`.
+#            .warpcache.tgz (git-ignored) travels with the last kit part, so a fresh machine skips the compile; without
+#            a machine's, `python scripts/paper.py kernel-cache` compiles one on the CPU (3 MB)
 #   pack     (on exit) logs into one tar; the campaign's stage folders changed in this call, tidied (curves.csv,
 #            the newest checkpoint), without event files, and each paper row's console log as
 #            ROOT/console/<UTC start>_<table>_<row>_<seed>.log.gz, into parts of 15 MB
@@ -197,6 +202,8 @@ PY
     [ -s "$W/report/results.json" ] && tar -C "$W" -czf "$OUT/report.tgz" report
     grep "^\[" "$L/report.log" || tail -5 "$L/report.log" ;;
   cache)
+    echo "kernel cache: $(find ~/.cache/warp -name '*.cubin' | wc -l) CUDA modules, $(find ~/.cache/warp -name '*.cu' \
+      | wc -l) of them compiled on this machine" | tee "$L/kernel_cache.txt"
     tar -C ~/.cache -czf - warp | split -b 15M -d - "$OUT/warpcache.tgz.part"; ls -la "$OUT" | grep warpcache ;;
   pack) ;;  # on exit (trap above)
 esac; done

@@ -10,6 +10,7 @@
     python scripts/paper.py victim --report RESULTS_JSON [--root DIR]   # judge Stage I as the campaign's victim
     python scripts/paper.py park --keep ROW|FOLDER... [--root DIR]   # finished checkpoints out of the carried tree
     python scripts/paper.py unpark [--keep ROW|FOLDER...] [--root DIR]   # back from git history (all without --keep)
+    python scripts/paper.py kernel-cache [--out .warpcache.tgz]   # a GPU's kernel cache, compiled on this CPU
 
 table5 rows: baseline (Stage I), shi, no_privileged, no_rnd, no_stochastic, ours. table4 rows
 (force-only adversaries): full, no_air_time, no_thigh_shank_contact, no_contact_forces, and Fig. 2's
@@ -20,6 +21,8 @@ records its reward set (default paper, Table II) and every later stage of it inh
 park and unpark stage their changes for the commit that follows: a parked checkpoint lives in git history,
 recorded in ROOT/parked.json, and a row that needs it unparks it first. --keep takes rows (table5:ours:1:
 what its stages train on) and folders under the root (finetune: every finetune).
+kernel-cache trains every row for one iteration on the CPU and compiles each Warp module it loads for the H100's
+sm_90 too: carry the tgz with the last kit part, and a fresh device machine loads what it would compile.
 fig2 without log dirs plots the rows of --table (default table4, Fig. 2's) found under --root, in
 Table IV's count per step.
 """
@@ -37,7 +40,7 @@ from warpadv.errors import UserError, run_cli
 
 USAGE = ("usage: paper.py {table5,table4,memory} ROW [--stage all|attack|finetune] [--root DIR] "
          "[--reward-weights paper|tuned] [flags] | paper.py fig2 ... | paper.py status | paper.py results | "
-         "paper.py victim ... | paper.py park|unpark --keep ...")
+         "paper.py victim ... | paper.py park|unpark --keep ... | paper.py kernel-cache")
 
 
 def fig2(log_dirs: Annotated[tuple[str, ...], tyro.conf.Positional] = (), root: str = "logs/paper",
@@ -102,6 +105,14 @@ def unpark(keep: tuple[str, ...] = (), root: str = "logs/paper") -> None:
     _travel_line(root)
 
 
+def kernel_cache(out: str = ".warpcache.tgz", tables: tuple[str, ...] = ()) -> None:
+    """Compile, on this CPU, the CUDA kernels every row's stages and the evaluation load (--tables: default all), for
+    the H100's and H200's sm_90, into --out: the Warp cache a fresh device machine unpacks instead of compiling."""
+    from warpadv.campaign import kernel_cache as cache  # here: warp and torch load only for this command
+
+    cache.build(out, tables)
+
+
 def _travel_line(root: str) -> None:
     mib = parking.travelling_mib(root)
     part = int(parking.CALL_CARRY_MIB - mib)
@@ -132,7 +143,7 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 0
     commands = {"fig2": fig2, "status": status, "results": results, "tidy": tidy, "victim": victim, "park": park,
-                "unpark": unpark}
+                "unpark": unpark, "kernel-cache": kernel_cache}
     if argv[:1] and argv[0] in commands:
         return run_cli(lambda: tyro.cli(commands[argv[0]], args=argv[1:]))
     if len(argv) < 2 or argv[1].startswith("-"):

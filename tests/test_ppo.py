@@ -297,6 +297,30 @@ def test_a_changed_graph_constant_has_the_graph_captured_anew(change: str, monke
     assert alg._graph is captured  # and that capture holds the new value
 
 
+def test_a_failed_capture_leaves_the_update_eager_with_the_same_result(monkeypatch, capsys) -> None:
+    """On cpu, with the warmups' side stream and the capture stood in for: the capture fails at the fourth minibatch
+    (GRAPH_WARMUP_STEPS eager before it); that minibatch and every later one then run eager, as a run without a
+    graph does, and one line says so."""
+    graph, eager = (_algorithm("PPO", rnd=True, num_learning_epochs=2, num_mini_batches=4) for _ in range(2))
+    graph.use_cuda_graph = True
+    captures = []
+
+    def refused() -> None:
+        captures.append(1)
+        raise RuntimeError("CUDA error: operation not permitted when stream is capturing\nCUDA kernel errors ...")
+
+    monkeypatch.setattr(graph, "_on_side_stream", lambda: graph._minibatch_step(graph._batch))
+    monkeypatch.setattr(graph, "_capture", refused)
+    for _ in range(2):
+        assert _rollout_and_update(graph) == _rollout_and_update(eager)
+        _assert_same_state(graph, eager, exact=True)
+    assert captures == [1] and not graph.use_cuda_graph and graph._graph is None
+    assert not any(g["capturable"] for g in graph.optimizer.param_groups + graph.rnd.optimizer.param_groups)
+    assert [line for line in capsys.readouterr().out.splitlines() if "FastPPO" in line] == [
+        "FastPPO: no CUDA graph from here, since its capture failed (RuntimeError: CUDA error: operation not "
+        "permitted when stream is capturing)"]
+
+
 def _mirror(env, obs=None, actions=None):
     """A symmetry function, in rsl-rl's signature, whose mirror image is the sample itself."""
     return (None if obs is None else torch.cat([obs, obs])), (None if actions is None else torch.cat([actions] * 2))

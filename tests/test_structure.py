@@ -18,7 +18,7 @@ MAY_IMPORT = {
     "learning": {"errors", "policies"},
     "tasks": {"errors", "kernels", "simulation", "policies", "attacks", "learning"},
     "evaluation": {"errors", "kernels", "simulation", "policies", "attacks", "learning", "tasks"},
-    "campaign": {"errors", "simulation", "policies", "learning", "tasks"},
+    "campaign": {"errors", "simulation", "policies", "learning", "tasks", "evaluation"},
 }
 """The one-way order of the folders of warpadv (and of kernels/ and tasks/): what each may import besides itself."""
 

@@ -180,27 +180,49 @@ class FastPPO(PPO):
             torch.index_select(column, 0, batch_idx, out=buffer)
 
     def _graphed_step(self) -> torch.Tensor:
-        """The minibatch step as one CUDA graph, captured after a few eager steps on real minibatches."""
+        """The minibatch step as one CUDA graph, captured after a few eager steps on real minibatches. A capture
+        that fails leaves the run's updates eager, with the same losses: a training call is not lost to it."""
+        if self._graph is None and self._warmup_steps_left > 0:
+            self._warmup_steps_left -= 1
+            return self._on_side_stream()
+        if self._graph is None:
+            try:
+                self._capture()
+            except RuntimeError as error:
+                self._run_eager(error)
+                return self._minibatch_step(self._batch)
+        self._graph.replay()
+        return self._graph_losses
+
+    def _stream(self) -> torch.cuda.Stream:
         # One side stream for every warmup and the capture: autograd keeps each parameter's AccumulateGrad node,
         # with the stream it was made on, so a new stream per step made torch warn of a syncing stream mismatch.
         if self._side_stream is None:
             self._side_stream = torch.cuda.Stream(device=self.device)
-        if self._graph is None and self._warmup_steps_left > 0:
-            self._warmup_steps_left -= 1
-            self._side_stream.wait_stream(torch.cuda.current_stream())
-            with torch.cuda.stream(self._side_stream):
-                losses = self._minibatch_step(self._batch)
-            torch.cuda.current_stream().wait_stream(self._side_stream)
-            return losses
-        if self._graph is None:
-            self.optimizer.zero_grad(set_to_none=True)  # the graph's backward allocates (and owns) the grads
-            if self.rnd:
-                self.rnd.optimizer.zero_grad(set_to_none=True)
-            self._graph = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(self._graph, stream=self._side_stream):
-                self._graph_losses = self._minibatch_step(self._batch)
-        self._graph.replay()
-        return self._graph_losses
+        return self._side_stream
+
+    def _on_side_stream(self) -> torch.Tensor:
+        self._stream().wait_stream(torch.cuda.current_stream())
+        with torch.cuda.stream(self._stream()):
+            losses = self._minibatch_step(self._batch)
+        torch.cuda.current_stream().wait_stream(self._stream())
+        return losses
+
+    def _capture(self) -> None:
+        self.optimizer.zero_grad(set_to_none=True)  # the graph's backward allocates (and owns) the grads
+        if self.rnd:
+            self.rnd.optimizer.zero_grad(set_to_none=True)
+        self._graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(self._graph, stream=self._stream()):
+            self._graph_losses = self._minibatch_step(self._batch)
+
+    def _run_eager(self, error: RuntimeError) -> None:
+        """After a failed capture: nothing captured ran, so the optimizers' states are those of the last step."""
+        first = (str(error).strip().splitlines() or [""])[0]
+        print(f"FastPPO: no CUDA graph from here, since its capture failed ({type(error).__name__}: {first})")
+        self.use_cuda_graph = False
+        self._reset_graph()
+        self._use_device_steps()  # not capturable: torch warns of capturable steps outside a graph
 
     def _minibatch_step(self, batch: RolloutStorage.Batch) -> torch.Tensor:
         """rsl-rl's minibatch update with no host sync; returns (value, surrogate, entropy[, rnd]) losses."""
