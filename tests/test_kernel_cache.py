@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import tarfile
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import warp as wp
@@ -43,22 +44,40 @@ def cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return path
 
 
-def _binary(cache: Path, kernel, block_dim: int) -> Path:
-    """Where a CUDA load of `kernel` at `block_dim` on an sm_90 GPU looks for its binary (Module.load)."""
+def _h100(driver: tuple[int, int]):
+    """A CUDA device as Warp sees an H100 (sm_90) under `driver`, for Warp's own naming of what a load looks for."""
+    from warp._src import context
+
+    device = object.__new__(context.Device)
+    device.ordinal, device.arch, device.alias, device.is_cubin_supported = 0, 90, "cuda:0", True
+    device.runtime = SimpleNamespace(driver_version=driver, toolkit_version=context.runtime.toolkit_version)
+    return device
+
+
+def _binary(cache: Path, kernel, block_dim: int, driver: tuple[int, int] = (13, 0)) -> Path:
+    """Where Module.load of `kernel` at `block_dim` on an H100 looks for its binary: the driver of 2026-12-17's
+    machines (13.0) is older than Warp's toolkit (13.4), so Warp loads a cubin."""
     name = kernel.module.get_module_identifier(block_dim)
-    return cache / name / f"{name}.sm90.cubin"
+    return cache / name / kernel.module._get_compile_output_name(_h100(driver), block_dim=block_dim)
+
+
+def _warp_entry_points() -> tuple:
+    from warp._src import context
+
+    return wp.launch, wp.launch_tiled, context.launch, context.launch_tiled, context.Module.load
 
 
 def test_each_cpu_launch_leaves_the_binary_a_gpu_launch_loads(cache: Path):
     a = wp.zeros(4, dtype=float, device="cpu")
-    launch = wp.launch
+    untouched = _warp_entry_points()
     with kernel_cache.record_cuda_builds() as builds:
         wp.launch(_double, dim=4, inputs=[a], device="cpu")
         wp.launch(_double, dim=4, inputs=[a], device="cpu")  # a second launch compiles nothing more
         wp.launch_tiled(_mark_tiled, dim=[4], inputs=[a], block_dim=64, device="cpu")
         wp.launch(_cpu_branch, dim=4, inputs=[a], block_dim=1, device="cpu")
-    assert wp.launch is launch  # the recording leaves Warp as it found it
+    assert _warp_entry_points() == untouched  # the recording leaves Warp as it found it
     assert a.numpy().tolist() == [3.0] * 4  # the CPU ran every launch
+    assert not builds.cached
 
     double, tiled = _binary(cache, _double, 256), _binary(cache, _mark_tiled, 64)
     for path in (double, tiled):
@@ -70,6 +89,15 @@ def test_each_cpu_launch_leaves_the_binary_a_gpu_launch_loads(cache: Path):
     assert builds.cpu_only == {_cpu_branch.module.name} and not builds.failed
     # Warp's own ahead-of-time compile names the same file for the default block size
     assert wp.compile_aot_module(_double.module, arch=90) == [double]
+    # a driver as new as the toolkit would load PTX instead: the cache then misses (and the GPU compiles)
+    assert _binary(cache, _double, 256, driver=(13, 4)).suffix == ".ptx"
+
+
+def test_a_failing_workload_leaves_warp_as_it_found_it(cache: Path):
+    untouched = _warp_entry_points()
+    with pytest.raises(ValueError, match="workload"), kernel_cache.record_cuda_builds():
+        raise ValueError("the workload failed")
+    assert _warp_entry_points() == untouched
 
 
 def test_pack_holds_the_recorded_variants_as_the_device_unpacks_them(cache: Path, tmp_path: Path):

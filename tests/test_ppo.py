@@ -297,28 +297,48 @@ def test_a_changed_graph_constant_has_the_graph_captured_anew(change: str, monke
     assert alg._graph is captured  # and that capture holds the new value
 
 
+class _FailingCapture:
+    """torch.cuda.graph as a capture that fails: torch has moved to the capture's stream, and the CUDA error that
+    comes up names an earlier one (torch 2.13's torch.cuda.graph restores the stream only on a clean exit)."""
+
+    def __init__(self, streams: list, stream) -> None:
+        self.streams, self.stream = streams, stream
+
+    def __enter__(self) -> None:
+        self.streams.append(self.stream)
+        try:
+            raise RuntimeError("operation not permitted when stream is capturing\nCUDA kernel errors ...")
+        except RuntimeError:
+            raise RuntimeError("CUDA error: operation failed due to a previous error during capture")  # noqa: B904
+
+    def __exit__(self, *exc) -> None:
+        raise AssertionError("a capture that failed to begin is never exited")
+
+
 def test_a_failed_capture_leaves_the_update_eager_with_the_same_result(monkeypatch, capsys) -> None:
-    """On cpu, with the warmups' side stream and the capture stood in for: the capture fails at the fourth minibatch
-    (GRAPH_WARMUP_STEPS eager before it); that minibatch and every later one then run eager, as a run without a
-    graph does, and one line says so."""
+    """On cpu, with the CUDA calls stood in for: the capture fails at the fourth minibatch (GRAPH_WARMUP_STEPS eager
+    before it); torch is back on the env's stream, that minibatch and every later one run eager, as a run without a
+    graph does, with its optimizers stepping outside a graph, and one line names the capture's first error."""
     graph, eager = (_algorithm("PPO", rnd=True, num_learning_epochs=2, num_mini_batches=4) for _ in range(2))
     graph.use_cuda_graph = True
-    captures = []
-
-    def refused() -> None:
-        captures.append(1)
-        raise RuntimeError("CUDA error: operation not permitted when stream is capturing\nCUDA kernel errors ...")
-
+    streams, graph_settings = ["env stream"], []
+    monkeypatch.setattr(torch.cuda, "current_stream", lambda: streams[-1])
+    monkeypatch.setattr(torch.cuda, "set_stream", streams.append)
+    monkeypatch.setattr(torch.cuda, "CUDAGraph", object)
+    monkeypatch.setattr(torch.cuda, "graph", lambda g, stream: _FailingCapture(streams, stream))
+    monkeypatch.setattr(graph, "_stream", lambda: "side stream")
     monkeypatch.setattr(graph, "_on_side_stream", lambda: graph._minibatch_step(graph._batch))
-    monkeypatch.setattr(graph, "_capture", refused)
+    use_device_steps = graph._use_device_steps
+    monkeypatch.setattr(graph, "_use_device_steps",
+                        lambda: (graph_settings.append(graph.use_cuda_graph), use_device_steps())[1])
     for _ in range(2):
         assert _rollout_and_update(graph) == _rollout_and_update(eager)
         _assert_same_state(graph, eager, exact=True)
-    assert captures == [1] and not graph.use_cuda_graph and graph._graph is None
-    assert not any(g["capturable"] for g in graph.optimizer.param_groups + graph.rnd.optimizer.param_groups)
+    assert streams == ["env stream", "side stream", "env stream"]  # one capture tried, the stream restored
+    assert not graph.use_cuda_graph and graph._graph is None and graph_settings == [False]
     assert [line for line in capsys.readouterr().out.splitlines() if "FastPPO" in line] == [
-        "FastPPO: no CUDA graph from here, since its capture failed (RuntimeError: CUDA error: operation not "
-        "permitted when stream is capturing)"]
+        "FastPPO: no CUDA graph from here, since its capture failed (RuntimeError: operation not permitted when "
+        "stream is capturing)"]
 
 
 def _mirror(env, obs=None, actions=None):

@@ -59,11 +59,14 @@ def _cuda_block_dim(requested: int | None) -> int:
 
 
 @contextlib.contextmanager
-def record_cuda_builds(archs: tuple[int, ...] = DEVICE_ARCHS, use_ptx: bool = False) -> Iterator[CudaBuilds]:
-    """Within the block, every module that a CPU launch loads is compiled for each CUDA arch too, into Warp's kernel
-    cache, with the block size that the launch asks of a GPU (the CPU runs one thread a block)."""
+def record_cuda_builds(archs: tuple[int, ...] = DEVICE_ARCHS) -> Iterator[CudaBuilds]:
+    """Within the block, every module that a CPU launch loads is compiled for each CUDA arch too, as a cubin (what
+    Warp loads where the driver is older than its toolkit, 13.4), into Warp's kernel cache, with the block size that
+    the launch asks of a GPU (the CPU runs one thread a block)."""
     from warp._src import context
 
+    if wp.config.enable_cpu_blocks:  # CPU variants of a GPU's block size would share its folder and its .meta
+        raise UserError("kernel-cache needs warp.config.enable_cpu_blocks off: it keeps CPU and GPU variants apart")
     builds, local = CudaBuilds(), threading.local()
     launch, launch_tiled, load = context.launch, context.launch_tiled, context.Module.load
 
@@ -86,14 +89,15 @@ def record_cuda_builds(archs: tuple[int, ...] = DEVICE_ARCHS, use_ptx: bool = Fa
             if bd == 1:  # asked for the CPU alone (`dim_block = 1` in a device branch): its GPU size is unknown
                 builds.cpu_only.add(module.name)
                 return exec_
-            module.get_module_hash(bd)  # hashes this variant as a GPU load would
             for arch in archs:
-                key = (module.get_module_identifier(bd), bd, arch)
-                if key in builds.compiled or key in builds.cached or key in builds.failed:
-                    continue
+                key = (module.name, bd, arch)
                 start = time.perf_counter()
                 try:
-                    done = module._compile(None, output_arch=arch, use_ptx=use_ptx, options=module.resolved_options[bd])
+                    module.get_module_hash(bd)  # hashes this variant as a GPU load would
+                    key = (module.get_module_identifier(bd), bd, arch)
+                    if key in builds.compiled or key in builds.cached or key in builds.failed:
+                        continue
+                    done = module._compile(None, output_arch=arch, use_ptx=False, options=module.resolved_options[bd])
                 except Exception as e:  # noqa: BLE001 -- a module that fails here compiles on the GPU as before
                     builds.failed[key] = f"{type(e).__name__}: {e}"
                     continue
@@ -122,10 +126,11 @@ def pack(builds: CudaBuilds, out: str | Path, cache_dir: str | Path | None = Non
     for name, _, arch in sorted(builds.variants()):
         folder = cache_dir / name
         files += [p for p in (folder / f"{name}.sm{arch}.cubin", folder / f"{name}.meta") if p.is_file()]
+    files = list(dict.fromkeys(files))
     with tarfile.open(out, "w:gz") as tar:
-        for p in dict.fromkeys(files):
-            tar.add(p, arcname=f"warp/{cache_dir.name}/{p.parent.name}/{p.name}")
-    return len(set(files))
+        for p in files:  # the device's Warp reads ~/.cache/warp/<its version>, wherever this cache lives
+            tar.add(p, arcname=f"warp/{wp.config.version}/{p.parent.name}/{p.name}")
+    return len(files)
 
 
 def build(out: str | Path = ".warpcache.tgz", tables: Sequence[str] = (), archs: tuple[int, ...] = DEVICE_ARCHS,

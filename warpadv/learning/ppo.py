@@ -212,14 +212,19 @@ class FastPPO(PPO):
         self.optimizer.zero_grad(set_to_none=True)  # the graph's backward allocates (and owns) the grads
         if self.rnd:
             self.rnd.optimizer.zero_grad(set_to_none=True)
+        outer = torch.cuda.current_stream()  # the env's: Warp's physics and torch's ops stay ordered on it
         self._graph = torch.cuda.CUDAGraph()
-        with torch.cuda.graph(self._graph, stream=self._stream()):
-            self._graph_losses = self._minibatch_step(self._batch)
+        try:
+            with torch.cuda.graph(self._graph, stream=self._stream()):
+                self._graph_losses = self._minibatch_step(self._batch)
+        finally:  # a capture that fails at its end raises before torch.cuda.graph restores the stream
+            torch.cuda.set_stream(outer)
 
     def _run_eager(self, error: RuntimeError) -> None:
         """After a failed capture: nothing captured ran, so the optimizers' states are those of the last step."""
-        first = (str(error).strip().splitlines() or [""])[0]
-        print(f"FastPPO: no CUDA graph from here, since its capture failed ({type(error).__name__}: {first})")
+        cause = error.__context__ or error  # the capture's end fails with "a previous error": name that one
+        first = (str(cause).strip().splitlines() or [""])[0]
+        print(f"FastPPO: no CUDA graph from here, since its capture failed ({type(cause).__name__}: {first})")
         self.use_cuda_graph = False
         self._reset_graph()
         self._use_device_steps()  # not capturable: torch warns of capturable steps outside a graph
