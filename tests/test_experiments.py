@@ -4,6 +4,7 @@ through warpadv/experiments.py (what scripts/paper.py runs), sharing one Stage I
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -199,6 +200,9 @@ def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch
     assert result.returncode == 0 and str(log_dir) in result.stdout, result.stderr[-2000:]
     assert [f.name for f in log_dir.glob("model_*.pt*")] == ["model_2.pt"]
     assert ledger.read_curves(log_dir, "count_per_step")[0] == [0, 1, 2]
+    os.utime(log_dir / "curves.csv", ns=(1, 1))
+    ledger.tidy(tmp_path)  # nothing new: the curves stay as they were (a device call packs what changed)
+    assert (log_dir / "curves.csv").stat().st_mtime_ns == 1
     with pytest.raises(Killed):  # killed again: iterations 3-4, counted from the newest checkpoint
         experiments.run("table5", "baseline", root=tmp_path, flags=(*flags, "--time-limit-min", "0.0001"))
     monkeypatch.setattr(warpadv.learning.train, "train", real)

@@ -3,6 +3,7 @@ FastPPO: one sync-free update gives rsl-rl-lib's parameters, optimizer state and
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import io
 from itertools import chain
@@ -297,40 +298,31 @@ def test_a_changed_graph_constant_has_the_graph_captured_anew(change: str, monke
     assert alg._graph is captured  # and that capture holds the new value
 
 
-class _FailingCapture:
-    """torch.cuda.graph as a capture that fails: torch has moved to the capture's stream, and the CUDA error that
-    comes up names an earlier one (torch 2.13's torch.cuda.graph restores the stream only on a clean exit)."""
-
-    def __init__(self, streams: list, stream) -> None:
-        self.streams, self.stream = streams, stream
-
-    def __enter__(self) -> None:
-        self.streams.append(self.stream)
-        try:
-            raise RuntimeError("operation not permitted when stream is capturing\nCUDA kernel errors ...")
-        except RuntimeError:
-            raise RuntimeError("CUDA error: operation failed due to a previous error during capture")  # noqa: B904
-
-    def __exit__(self, *exc) -> None:
-        raise AssertionError("a capture that failed to begin is never exited")
+@contextlib.contextmanager
+def _failing_capture(streams: list, stream: str):
+    """torch.cuda.graph failing, on the capture's stream (restored only on a clean exit), naming an earlier error."""
+    streams.append(stream)
+    try:
+        raise RuntimeError("operation not permitted when stream is capturing\nCUDA kernel errors ...")
+    except RuntimeError:
+        raise RuntimeError("CUDA error: operation failed due to a previous error during capture")  # noqa: B904
+    yield
 
 
 def test_a_failed_capture_leaves_the_update_eager_with_the_same_result(monkeypatch, capsys) -> None:
-    """On cpu, with the CUDA calls stood in for: the capture fails at the fourth minibatch (GRAPH_WARMUP_STEPS eager
-    before it); torch is back on the env's stream, that minibatch and every later one run eager, as a run without a
-    graph does, with its optimizers stepping outside a graph, and one line names the capture's first error."""
+    """On cpu, CUDA stood in for: the capture fails after GRAPH_WARMUP_STEPS; torch is back on the env's stream, every
+    later minibatch runs eager as a run without a graph does, and one line names the capture's first error."""
     graph, eager = (_algorithm("PPO", rnd=True, num_learning_epochs=2, num_mini_batches=4) for _ in range(2))
     graph.use_cuda_graph = True
-    streams, graph_settings = ["env stream"], []
-    monkeypatch.setattr(torch.cuda, "current_stream", lambda: streams[-1])
-    monkeypatch.setattr(torch.cuda, "set_stream", streams.append)
-    monkeypatch.setattr(torch.cuda, "CUDAGraph", object)
-    monkeypatch.setattr(torch.cuda, "graph", lambda g, stream: _FailingCapture(streams, stream))
-    monkeypatch.setattr(graph, "_stream", lambda: "side stream")
-    monkeypatch.setattr(graph, "_on_side_stream", lambda: graph._minibatch_step(graph._batch))
-    use_device_steps = graph._use_device_steps
-    monkeypatch.setattr(graph, "_use_device_steps",
-                        lambda: (graph_settings.append(graph.use_cuda_graph), use_device_steps())[1])
+    streams, graph_settings, use_device_steps = ["env stream"], [], graph._use_device_steps
+    for where, name, stand_in in (
+            (torch.cuda, "current_stream", lambda: streams[-1]), (torch.cuda, "set_stream", streams.append),
+            (torch.cuda, "CUDAGraph", object),
+            (torch.cuda, "graph", lambda _, stream: _failing_capture(streams, stream)),
+            (graph, "_stream", lambda: "side stream"),
+            (graph, "_on_side_stream", lambda: graph._minibatch_step(graph._batch)),
+            (graph, "_use_device_steps", lambda: (graph_settings.append(graph.use_cuda_graph), use_device_steps()))):
+        monkeypatch.setattr(where, name, stand_in)
     for _ in range(2):
         assert _rollout_and_update(graph) == _rollout_and_update(eager)
         _assert_same_state(graph, eager, exact=True)

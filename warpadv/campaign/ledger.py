@@ -16,6 +16,7 @@ import contextlib
 import csv
 import dataclasses
 import fcntl
+import io
 import json
 import statistics
 import time
@@ -42,24 +43,28 @@ TABLE4_TAIL = 100
 
 def export_curves(log_dir: Path) -> Path:
     """Merge the curves in log_dir's TensorBoard events into log_dir/curves.csv (rows kept by iteration, a
-    later chunk's value winning), so a fresh machine's chunk extends the curve instead of replacing it."""
+    later chunk's value winning), so a fresh machine's chunk extends the curve instead of replacing it. An
+    unchanged file is not rewritten: a device call packs only what changed since it began."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     path = log_dir / "curves.csv"
     rows: dict[int, dict[str, str]] = {}
-    if path.is_file():
-        with path.open() as f:
-            rows = {int(r["iteration"]): r for r in csv.DictReader(f)}
+    old = path.read_bytes().decode() if path.is_file() else None  # as written: csv ends its lines in \r\n
+    if old is not None:
+        rows = {int(r["iteration"]): r for r in csv.DictReader(io.StringIO(old, newline=""))}
     acc = EventAccumulator(str(log_dir), size_guidance={"scalars": 0})
     acc.Reload()
     tags = set(acc.Tags()["scalars"])
     for column, tag in CURVES.items():
         for event in acc.Scalars(tag) if tag in tags else ():
             rows.setdefault(event.step, {"iteration": str(event.step)})[column] = f"{event.value:.6g}"
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, ["iteration", *CURVES], restval="")
-        writer.writeheader()
-        writer.writerows(rows[i] for i in sorted(rows))
+    new = io.StringIO(newline="")
+    writer = csv.DictWriter(new, ["iteration", *CURVES], restval="")
+    writer.writeheader()
+    writer.writerows(rows[i] for i in sorted(rows))
+    if new.getvalue() != old:
+        with path.open("w", newline="") as f:
+            f.write(new.getvalue())
     return path
 
 

@@ -152,7 +152,8 @@ def _plots(results: dict, out: Path) -> None:
     fig = Figure(figsize=(8, 3.5))  # no pyplot: Agg renders the files, no display or global backend needed
     axes = fig.subplots(1, 2)
     for ax, key, unit in zip(axes, ("lin_vel_error", "ang_vel_error"), ("m/s", "rad/s")):
-        ax.boxplot([results[n]["tracking"][key] for n in names], tick_labels=names)
+        ax.boxplot([results[n]["tracking"][key] for n in names])
+        ax.set_xticks(range(1, len(names) + 1), names)  # boxplot's tick_labels needs matplotlib 3.9; pyproject: 3.7
         ax.set_title(f"{key.replace('_', ' ')} [{unit}]")
     fig.tight_layout()
     fig.savefig(out / "tracking.png", dpi=100)
