@@ -375,7 +375,8 @@ def test_report_checks_every_file_first_and_saves_each_finished_policy(victim, t
     (tmp_path / "text.pt").write_text("not a checkpoint")
     for policies, adversary, says in (({"first": victim, "missing": tmp_path / "missing.pt"}, None, "missing.pt"),
                                       ({"first": victim}, tmp_path / "nope.pt", "--adversary checkpoint .*nope.pt"),
-                                      ({"first": victim}, tmp_path / "text.pt", "--adversary .*text.pt")):
+                                      ({"first": victim}, tmp_path / "text.pt", "--adversary .*text.pt"),
+                                      ({"first": victim}, victim, "maps 235 observations to 12 actions.* 259 -> 226")):
         with pytest.raises(UserError, match=says):
             report(policies, tmp_path, adversary, tiny=True)
     assert "[first]" not in capsys.readouterr().out  # each failed before the first metric ran

@@ -4,20 +4,25 @@ al.'s auxiliary rewards (--shi)."""
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import torch
 import warp as wp
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from ..errors import UserError
 from ..kernels.observations import NUM_PROPRIO
 from ..kernels.shi import SHI_TERMS, shi_rewards
-from ..policies.checkpoint import infos, load_checkpoint
+from ..policies.checkpoint import infos, load_checkpoint, mlp_dims
 from ..policies.frozen import act, load_frozen_policy
-from ..simulation.columns import PRIVILEGED_BLOCKS
+from ..policies.victim import VictimFile, victim_env_cfg
+from ..simulation.columns import PRIVILEGED_BLOCKS, actor_columns
+from ..simulation.config import EnvCfg
 from ..simulation.env import Go2Env
 from .attack import Attack
 from .memory import ObservationHistory, history_length, recorded_memory, reset_hidden
-from .spaces import AttackCfg
+from .spaces import AttackCfg, action_count, adversary_width
 
 
 def adversary_observation(env: Go2Env, privileged: tuple[str, ...],
@@ -191,6 +196,27 @@ class FinetuneEnv(_Wrapper):
         self.remember(dones)
         self._attack_next()
         return self._obs, rewards, dones, extras
+
+
+def fitted_adversary(path, victim: VictimFile) -> tuple[AttackCfg, tuple[str, ...]]:
+    """The attack and privileged blocks that adversary `path` records (older checkpoints: AttackCfg() and every
+    block), checked to fit `victim`'s layout before any env is built: one line naming both widths otherwise."""
+    data = load_checkpoint(path, "--adversary")
+    meta = infos(data)
+    known = {f.name for f in fields(AttackCfg)}
+    attack = AttackCfg(**{k: v for k, v in meta.get("attack", {}).items() if k in known})
+    privileged = tuple(meta.get("privileged", PRIVILEGED_BLOCKS))
+    policy_col = actor_columns(victim_env_cfg(victim, EnvCfg()).obs)
+    want = adversary_width(privileged, recorded_memory(meta)), action_count(attack, policy_col)
+    got = mlp_dims(data["actor_state_dict"])
+    if not got or (got[0], got[-1]) != want:
+        shown = f"{got[0]} observations to {got[-1]} actions" if got else "nothing (no MLP)"
+        spaces = [s for s in ("force", "command", "observation") if getattr(attack, s)]
+        raise UserError(f"--adversary {path} maps {shown}, but against --victim-spec {victim.spec.name} "
+                        f"({victim.width} inputs{', blind' if victim.blind else ''}) its recorded attack "
+                        f"({', '.join(spaces)}; noise on {attack.noise_columns}) and privileged blocks need "
+                        f"{want[0]} -> {want[1]}: pass an adversary trained against a victim of this layout")
+    return attack, privileged
 
 
 def under_frozen_adversary(env: Go2Env, attack: Attack | None, path, privileged: tuple[str, ...] | None = None,

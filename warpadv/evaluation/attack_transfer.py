@@ -12,16 +12,16 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, fields, replace
+from dataclasses import asdict, replace
 from functools import partial
 from pathlib import Path
 
-from ..attacks.memory import recorded_memory
-from ..attacks.spaces import AttackCfg, action_count, adversary_width
+from ..attacks.envs import fitted_adversary
+from ..attacks.spaces import AttackCfg
 from ..errors import UserError
-from ..policies.checkpoint import infos, load_checkpoint, mlp_dims
+from ..policies.checkpoint import infos, load_checkpoint
 from ..policies.victim import VictimFile, check_victim, victim_env_cfg
-from ..simulation.columns import PRIVILEGED_BLOCKS, actor_columns
+from ..simulation.columns import PRIVILEGED_BLOCKS
 from ..simulation.config import EnvCfg
 from .metrics import attack_success, one_terrain
 from .mujoco_env import MujocoEnv
@@ -39,32 +39,20 @@ other than its default is refused (a newer attack space would otherwise run sile
 
 def recorded_adversary(path: str | Path, victim: VictimFile) -> tuple[AttackCfg, tuple[str, ...]]:
     """The attack (every episode attacked) and privileged blocks that adversary `path` records, checked, before any
-    simulator is built, to be computable in MuJoCo and to fit `victim`'s layout: one line naming the expected and
-    the actual value otherwise. Older checkpoints record nothing: AttackCfg() and every block (as in Newton)."""
-    data = load_checkpoint(path, "--adversary")
-    meta = infos(data)
+    simulator is built, to be computable in MuJoCo and to fit `victim`'s layout (`fitted_adversary`): one line
+    naming the expected and the actual value otherwise."""
+    meta = infos(load_checkpoint(path, "--adversary"))
     recorded, default = meta.get("attack", {}), asdict(AttackCfg())
     foreign = {k: v for k, v in recorded.items() if k not in MUJOCO_ATTACK_FIELDS and v != default.get(k, object())}
     if foreign:
         raise UserError(f"--adversary {path} attacks with {foreign}, which plain MuJoCo does not reproduce: its "
                         f"attack has the fields {', '.join(MUJOCO_ATTACK_FIELDS)}; pass an adversary trained without it")
-    known = {f.name for f in fields(AttackCfg)}
-    attack = replace(AttackCfg(**{k: v for k, v in recorded.items() if k in known}), attacked_fraction=1.0)
     privileged = tuple(meta.get("privileged", PRIVILEGED_BLOCKS))
     if not set(privileged) <= set(PRIVILEGED_BLOCKS):
         raise UserError(f"--adversary {path} sees the privileged blocks {list(privileged)}, but MuJoCo computes only "
                         f"{', '.join(PRIVILEGED_BLOCKS)} (kernels/contact.py): pass an adversary trained with those")
-    policy_col = actor_columns(victim_env_cfg(victim, EnvCfg()).obs)
-    want = adversary_width(privileged, recorded_memory(meta)), action_count(attack, policy_col)
-    got = mlp_dims(data["actor_state_dict"])
-    if not got or (got[0], got[-1]) != want:
-        shown = f"{got[0]} observations to {got[-1]} actions" if got else "nothing (no MLP)"
-        spaces = [s for s in ("force", "command", "observation") if getattr(attack, s)]
-        raise UserError(f"--adversary {path} maps {shown}, but against --victim-spec {victim.spec.name} "
-                        f"({victim.width} inputs{', blind' if victim.blind else ''}) its recorded attack "
-                        f"({', '.join(spaces)}; noise on {attack.noise_columns}) and privileged blocks need "
-                        f"{want[0]} -> {want[1]}: pass an adversary trained against a victim of this layout")
-    return attack, privileged
+    attack, privileged = fitted_adversary(path, victim)
+    return replace(attack, attacked_fraction=1.0), privileged
 
 
 def attack_transfer(victim: str | Path, adversary: str | Path, trials: int = 15, duration_s: float = 20.0,
