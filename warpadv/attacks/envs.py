@@ -198,10 +198,11 @@ class FinetuneEnv(_Wrapper):
         return self._obs, rewards, dones, extras
 
 
-def fitted_adversary(path, victim: VictimFile) -> tuple[AttackCfg, tuple[str, ...]]:
-    """The attack and privileged blocks that adversary `path` records (older checkpoints: AttackCfg() and every
-    block), checked to fit `victim`'s layout before any env is built: one line naming both widths otherwise."""
-    data = load_checkpoint(path, "--adversary")
+def fitted_adversary(path, victim: VictimFile, data: dict | None = None) -> tuple[AttackCfg, tuple[str, ...]]:
+    """The attack and privileged blocks that adversary `path` (its checkpoint `data`, where loaded already) records
+    (older checkpoints: AttackCfg() and every block), checked to fit `victim`'s layout before any env is built: one
+    line naming both widths otherwise."""
+    data = load_checkpoint(path, "--adversary") if data is None else data
     meta = infos(data)
     known = {f.name for f in fields(AttackCfg)}
     attack = AttackCfg(**{k: v for k, v in meta.get("attack", {}).items() if k in known})

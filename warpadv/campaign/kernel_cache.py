@@ -133,8 +133,8 @@ def pack(builds: CudaBuilds, out: str | Path, cache_dir: str | Path | None = Non
     return len(files)
 
 
-def build(out: str | Path = ".warpcache.tgz", tables: Sequence[str] = (), archs: tuple[int, ...] = DEVICE_ARCHS,
-          report: bool = True) -> CudaBuilds:
+def build(out: str | Path = ".warpcache.tgz", tables: Sequence[str] = (), archs: tuple[int, ...] = DEVICE_ARCHS
+          ) -> CudaBuilds:
     """Train every row of the tables (default all) for one iteration at 2 envs on the CPU, in a scratch root, and
     run a tiny evaluation report, recording each module's CUDA build; then pack the cache into `out`. The runs'
     console is dropped with the scratch root: one line a row on stderr says how far it is."""
@@ -152,10 +152,10 @@ def build(out: str | Path = ".warpcache.tgz", tables: Sequence[str] = (), archs:
         jobs = [(f"{t} {name}", lambda t=t, name=name: experiments.run(t, name, root=Path(scratch) / "campaign",
                                                                        flags=WORKLOAD_FLAGS))
                 for t in tables for name in experiments.TABLES[t]]
-        if report:  # the evaluation's envs (pushes, stairs, tracking) against the shipped policies
-            jobs.append(("report", lambda: evaluation.report(
-                {"walker": SHIPPED["victim"]}, Path(scratch) / "report", adversary=SHIPPED["adversary"],
-                budget=dataclasses.replace(evaluation.TINY, sim2sim_trials=0))))
+        # the evaluation's envs (pushes, stairs, tracking) against the shipped policies
+        jobs.append(("report", lambda: evaluation.report(
+            {"walker": SHIPPED["victim"]}, Path(scratch) / "report", adversary=SHIPPED["adversary"],
+            budget=dataclasses.replace(evaluation.TINY, sim2sim_trials=0))))
         with open(Path(scratch) / "console.log", "w") as log:
             for i, (label, job) in enumerate(jobs, 1):
                 with contextlib.redirect_stdout(log):

@@ -41,7 +41,8 @@ def recorded_adversary(path: str | Path, victim: VictimFile) -> tuple[AttackCfg,
     """The attack (every episode attacked) and privileged blocks that adversary `path` records, checked, before any
     simulator is built, to be computable in MuJoCo and to fit `victim`'s layout (`fitted_adversary`): one line
     naming the expected and the actual value otherwise."""
-    meta = infos(load_checkpoint(path, "--adversary"))
+    data = load_checkpoint(path, "--adversary")
+    meta = infos(data)
     recorded, default = meta.get("attack", {}), asdict(AttackCfg())
     foreign = {k: v for k, v in recorded.items() if k not in MUJOCO_ATTACK_FIELDS and v != default.get(k, object())}
     if foreign:
@@ -51,7 +52,7 @@ def recorded_adversary(path: str | Path, victim: VictimFile) -> tuple[AttackCfg,
     if not set(privileged) <= set(PRIVILEGED_BLOCKS):
         raise UserError(f"--adversary {path} sees the privileged blocks {list(privileged)}, but MuJoCo computes only "
                         f"{', '.join(PRIVILEGED_BLOCKS)} (kernels/contact.py): pass an adversary trained with those")
-    attack, privileged = fitted_adversary(path, victim)
+    attack, privileged = fitted_adversary(path, victim, data)
     return replace(attack, attacked_fraction=1.0), privileged
 
 

@@ -15,6 +15,7 @@ from matplotlib.figure import Figure
 from ..attacks.envs import fitted_adversary
 from ..errors import UserError
 from ..kernels.terminations import TERMINATION_TERMS
+from ..policies.checkpoint import load_checkpoint
 from ..policies.export import export_policy
 from ..policies.victim import VictimFile, check_victim
 from ..policies.victim_spec import resolve_spec
@@ -263,8 +264,10 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     out.mkdir(parents=True, exist_ok=True)
     # every file checked before the first env is built: a bad last one would otherwise fail after the others ran
     victims = {name: check_victim(path, victim_spec) for name, path in policies.items()}
-    for checked in victims.values() if adversary is not None else ():
-        fitted_adversary(adversary, checked)  # there, an rsl-rl checkpoint, of the widths this victim's attack needs
+    if adversary is not None:  # there, an rsl-rl checkpoint, of the widths each victim's attack needs
+        data = load_checkpoint(adversary, "--adversary")
+        for checked in victims.values():
+            fitted_adversary(adversary, checked, data)
     results = {}
     for name, path in policies.items():
         victim = victims[name]
