@@ -26,9 +26,9 @@
 #            trains alone for a while lowers it) against bench's single process; writes the Stage I rows worth
 #            running side by side to /tmp/gpu/stage1_rows
 #   paper    rows of scripts/paper.py (ROWS="table5:baseline:1 table4:full:2", table:row:seed[:root]; default:
-#            sbs's choice, else table5:baseline:1) side by side, each for PAPER_MIN minutes, in the committed
-#            campaign root results/campaign or the one a row names; PAPER_FLAGS go to every row; on cuda the GPU's
-#            load and memory every 15 s into gpu_load.txt
+#            sbs's choice, else table5:baseline:1) side by side, each for PAPER_MIN minutes (at most what the deadline
+#            leaves), in the committed campaign root results/campaign or the one a row names; PAPER_FLAGS go to every
+#            row; on cuda the GPU's load and memory every 15 s into gpu_load.txt
 #   factors  the solver variants of warpadv/evaluation/bench.py FACTORS, with the shipped walker
 #   eval     evaluate.py report at the paper's 240 agents on the GPU, sim-to-sim left to the CPU (--budget.sim2sim-trials
 #            0): EVAL_POLICIES="name ckpt ..." (default: each campaign root's newest Stage I checkpoint of seed 1 and the
@@ -143,7 +143,9 @@ PY
     first_end=$(( SECONDS + ${FIRST_PAPER_S:-270} ))
     [ -e "$W/paper_called" ] || END=$(( first_end < END ? first_end : END ))
     touch "$W/paper_called"
-    minutes=${PAPER_MIN:-$(python3 -c "print(max(($(left) - 150) / 60, 0.5))")}  # startup and one chunk's slack
+    # what the deadline leaves, less startup and one chunk's slack; PAPER_MIN only shortens it, so a row is never
+    # killed by the call's timeout before its last chunk is recorded
+    minutes=$(python3 -c "print(min(max(($(left) - 150) / 60, 0.5), ${PAPER_MIN:-1e9}))")
     rows=(); for r in ${ROWS:-table5:baseline:1}; do
       IFS=: read -r table row seed root <<< "$r"; root=${root:-$ROOT}; stamp=$(date -u +%Y-%m-%dT%H%M%S)
       log=$L/$(basename "$root")_${table}_${row}_${seed}_$stamp.log  # a call's second paper stage keeps the first's log
