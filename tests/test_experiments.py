@@ -240,9 +240,10 @@ def test_a_used_folder_refuses_other_flags_and_extends_to_more_iterations(root: 
     with pytest.raises(UserError, match="holds a run of other flags .*repeat them"):
         experiments.run("table4", "full", "attack", tmp_path, (*flags, "--lambda-term", "5"))
     assert [f.name for f in log_dir.glob("model_*.pt")] == [Path(first["checkpoint"]).name]  # nothing lost
-    # pass 2, on a GPU that captures the update: a speed flag, or a time limit, is no other experiment (either spelling)
+    # pass 2, on a GPU that captures the update: a speed flag, or a time limit, is no other experiment (either
+    # spelling), nor are the same flags in another order
     call = ("--iterations", "4", "--ppo.tf32", "--ppo.no_cuda_graph", "--time_limit_min=60")
-    [longer] = experiments.run("table4", "full", "attack", tmp_path, (*flags, *call))
+    [longer] = experiments.run("table4", "full", "attack", tmp_path, (*flags[2:], "--device=cpu", *call))
     assert (longer["start_iteration"], longer["iterations"]) == (2, 2)
     progress = json.loads((log_dir / "progress.json").read_text())
     assert (progress["target"], progress["done"], progress["finished"]) == (4, 4, True)

@@ -252,13 +252,19 @@ SPEED_FLAGS = {"--ppo.cuda-graph", "--ppo.no-cuda-graph", "--ppo.tf32", "--ppo.n
 
 
 def _experiment(args: list[str]) -> list[str]:
-    """args less --time-limit-min, which bounds one call, --iterations, which a later call may raise, and
-    SPEED_FLAGS, in either spelling tyro takes (--time_limit_min and --ppo.cuda_graph too)."""
-    skip = {"--time-limit-min", "--iterations"}
-    names = [a.split("=")[0].replace("_", "-") for a in args]
-    flag_at = {i for i, a in enumerate(args) if names[i] in skip and "=" not in a}
-    return [a for i, a in enumerate(args) if i not in flag_at and i - 1 not in flag_at
-            and names[i] not in SPEED_FLAGS | skip]
+    """The experiment that args name: each flag with its values, sorted, so that neither the flags' order nor
+    tyro's other spellings (--ppo.cuda_graph, --seed=1) make another one; less --time-limit-min, which bounds one
+    call, --iterations, which a later call may raise, and SPEED_FLAGS."""
+    groups: list[list[str]] = []
+    for arg in args:
+        if arg.startswith("--"):
+            name, eq, value = arg.partition("=")
+            groups.append([name.replace("_", "-"), *([value] if eq else [])])
+        elif groups:
+            groups[-1].append(arg)  # a value of the flag before it (a negative number too)
+        else:
+            groups.append([arg])
+    return sorted(" ".join(g) for g in groups if g[0] not in SPEED_FLAGS | {"--time-limit-min", "--iterations"})
 
 
 def start_iteration(task) -> int:
