@@ -3,7 +3,7 @@
 # Everything returned goes to $OUT (at most 8 files of 16 MB); work dirs live in /tmp/gpu on the device machine.
 # A fresh machine's calls, back to back (it goes back after 30 s idle), the kit from ../shared/gpu-kit/make-kit.sh
 # with KIT_PART = 60 MiB less the tracked tree (`git ls-files -z | xargs -0 du -cm | tail -1`), since one call carries
-# at most 64 MiB and the committed campaign checkpoints grow the tree (30M parts: 7 parts, a tree up to 30 MiB);
+# at most 64 MiB and the committed campaign checkpoints grow the tree (20M parts: 10 calls beside 45 MB of tree);
 # `python scripts/paper.py park --root ROOT --keep $ROWS` (then commit) takes the finished checkpoints those rows do
 # not train on out of the tree, and prints the tree and the kit part that fits beside it:
 #   1. carry .devkit/kit.tar.part00 and .devkit/ppo_whl: move the part to /tmp/kit, pip install ppo_whl into
@@ -14,8 +14,11 @@
 #   2.. the next parts;  the last part + install-kit.sh (+ .warpcache.tgz), then `checks cache pack` on a GPU kind
 #      not benched yet (else `cudatest paper cache pack`);  `sbs pack` where side by side is still open;
 #   7 and on. `paper pack` (a machine's first one stops at FIRST_PAPER_S=270 s, since a machine taken back mid-call
-#      returns nothing); each call resumes the last one's chunks; commit what comes back before the next call:
-#   `cat campaign.tar.part* | tar -x` in the repo root, then `python scripts/paper.py tidy --root ROOT`)
+#      returns nothing); each call resumes the last one's chunks. Between calls, `python scripts/paper.py unpack
+#      FILES_DIR` in the repo root takes what came back (the stage folders that trained further, the console logs,
+#      the kernel cache), then commit, while the next call runs if need be; a call made before the unpack catches
+#      up on what the machine returned last ($W/returned below). Later calls on a warm machine need no
+#      install-kit.sh: this script sets PYTHONPATH itself.
 # Every stage fits the call's deadline (DEADLINE_S, default 560 s of the 600 a call may run), and `pack` runs on
 # exit, so a call cut short by its own timeouts still returns what it has. Logs gather in /tmp/gpu/logs.
 #   cudatest the CUDA PPO test alone: the graph's capture, and its replay under torch's sync checking
@@ -26,16 +29,17 @@
 #            trains alone for a while lowers it) against bench's single process; writes the Stage I rows worth
 #            running side by side to /tmp/gpu/stage1_rows
 #   paper    rows of scripts/paper.py (ROWS="table5:baseline:1 table4:full:2", table:row:seed[:root]; default:
-#            sbs's choice, else table5:baseline:1) side by side, each for PAPER_MIN minutes (at most what the deadline
-#            leaves), in the committed campaign root results/campaign or the one a row names; PAPER_FLAGS go to every
-#            row; on cuda the GPU's load and memory every 15 s into gpu_load.txt
+#            sbs's choice, else table5:baseline:1), ROWS_AT_ONCE (default 2) side by side and the next as one ends,
+#            each for PAPER_MIN minutes (at most what the deadline leaves), in the committed campaign root
+#            results/campaign or the one a row names; PAPER_FLAGS go to every row; on cuda the GPU's load and memory
+#            every 15 s into gpu_load.txt
 #   factors  the solver variants of warpadv/evaluation/bench.py FACTORS, with the shipped walker
 #   eval     evaluate.py report at the paper's 240 agents on the GPU, sim-to-sim left to the CPU (--budget.sim2sim-trials
 #            0): EVAL_POLICIES="name ckpt ..." (default: each campaign root's newest Stage I checkpoint of seed 1 and the
 #            shipped walker; EVAL_SET=table5: ROOT's Table V rows trained so far, against ROOT's Ours adversary) against
 #            ADVERSARY (default: the shipped one), EVAL_FLAGS to the report; returns report.tgz
 #   cache    Warp's kernel cache into $OUT, and how many of its CUDA modules this machine compiled (those with a .cu
-#            source: the carried cache holds binaries alone); join it as `cat warpcache.tgz.part* > .warpcache.tgz`.
+#            source newer than the carried cache's unpacking); `paper.py unpack` joins it into .warpcache.tgz.
 #            .warpcache.tgz (git-ignored) travels with the last kit part, so a fresh machine skips the compile; without
 #            a machine's, `python scripts/paper.py kernel-cache` compiles one on the CPU (3 MB)
 #   pack     (on exit) logs into one tar; the campaign's stage folders changed in this call, tidied (curves.csv,
@@ -44,7 +48,7 @@
 set -uo pipefail
 # Bad knobs stop here, in one line, before the kit or a compile is spent on them.
 bad() { echo "gpu_session.sh: $1" >&2; exit 2; }
-for knob in FIRST_PAPER_S SBS_ITERS ENV_DIV; do
+for knob in FIRST_PAPER_S SBS_ITERS ENV_DIV ROWS_AT_ONCE; do
   v=${!knob:-}; [ -z "$v" ] || [[ $v =~ ^[1-9][0-9]*$ ]] || bad "$knob=$v is not a whole number above 0: set it to seconds (or a count), or unset it"
 done
 [ -z "${DEADLINE_S:-}" ] || { [[ $DEADLINE_S =~ ^[1-9][0-9]*$ ]] && (( DEADLINE_S >= 120 )); } \
@@ -70,8 +74,15 @@ ln -sfn ../kernels warpadv/kernels; ln -sfn ../tasks warpadv/tasks
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}; W=/tmp/gpu; mkdir -p "$OUT" "$W"
 ROOT=${ROOT:-results/campaign}; DEVICE=${DEVICE:-cuda}  # DEVICE=cpu: a dry run here
-if [ -f .warpcache.tgz ] && [ ! -d ~/.cache/warp ]; then mkdir -p ~/.cache && tar -xzf .warpcache.tgz -C ~/.cache; fi
+# the carried cache's files keep their archive times, so what this machine compiles is newer than the marker
+if [ -f .warpcache.tgz ] && [ ! -d ~/.cache/warp ]; then mkdir -p ~/.cache && tar -xzf .warpcache.tgz -C ~/.cache && touch "$W/cache_carried"; fi
 L=$W/logs; rm -rf "$L" "$W/console_logs"; mkdir -p "$L"; touch "$W/start"  # this call's logs; pack returns what changed after it
+# This tree is a copy of the caller's: what this machine returned before and the caller has not unpacked yet (it
+# called again first) comes back from $W/returned, or those chunks would train again (CATCH_UP=0: train on the tree)
+if [ -d "$W/returned" ] && [ "${CATCH_UP:-1}" != 0 ]; then
+  python3 -c "import sys; from warpadv.campaign.returns import catch_up; [print(x) for x in catch_up(sys.argv[1])]" \
+    "$W/returned" | tee "$L/catch_up.txt"
+fi
 END=$((SECONDS + ${DEADLINE_S:-560}))
 left() { local s=$(( END - SECONDS - ${1:-0} )); echo $(( s > 1 ? s : 1 )); }  # to the deadline, less a margin (timeout 0 is none)
 pack() {
@@ -85,8 +96,13 @@ pack() {
   (cd "$OUT" && find . -maxdepth 1 -type f \( -name '*.log' -o -name '*.json' -o -name '*.jsonl' -o -name '*.txt' \) \
     -printf '%P\0' | tar -czf logs.tgz --null -T - --remove-files)
   changed=$(find results/campaign* -newer "$W/start" -type f ! -name 'events.out.tfevents.*' ! -name .lock ! -name '*.partial' \
-    ! -path '*/git/*' 2>/dev/null)
-  [ -n "$changed" ] && tar -cf - $changed | split -b 15M -d - "$OUT/campaign.tar.part"
+    ! -name '*.tmp' ! -path '*/git/*' 2>/dev/null)
+  if [ -n "$changed" ]; then
+    tar -cf - $changed | split -b 15M -d - "$OUT/campaign.tar.part"
+    # what the next call catches up on: each stage folder returned replaces the one kept, no stale file stays
+    for d in $(for f in $changed; do dirname "$f"; done | sort -u); do [ -f "$d/progress.json" ] && rm -rf "$W/returned/$d"; done
+    mkdir -p "$W/returned" && tar -cf - $changed | tar -x -C "$W/returned"
+  fi
   ls -la "$OUT"
 }
 [[ " $* " == *" pack "* ]] && trap pack EXIT
@@ -143,22 +159,31 @@ PY
     first_end=$(( SECONDS + ${FIRST_PAPER_S:-270} ))
     [ -e "$W/paper_called" ] || END=$(( first_end < END ? first_end : END ))
     touch "$W/paper_called"
-    # what the deadline leaves, less startup and one chunk's slack; PAPER_MIN only shortens it, so a row is never
-    # killed by the call's timeout before its last chunk is recorded
-    minutes=$(python3 -c "print(min(max(($(left) - 150) / 60, 0.5), ${PAPER_MIN:-1e9}))")
-    rows=(); for r in ${ROWS:-table5:baseline:1}; do
-      IFS=: read -r table row seed root <<< "$r"; root=${root:-$ROOT}; stamp=$(date -u +%Y-%m-%dT%H%M%S)
-      log=$L/$(basename "$root")_${table}_${row}_${seed}_$stamp.log  # a call's second paper stage keeps the first's log
-      echo "$log $root/console/${stamp}_${table}_${row}_$seed.log.gz" >> "$W/console_logs"
-      timeout "$(left 20)" python3 scripts/paper.py "$table" "$row" --root "$root" --device "$DEVICE" --seed "$seed" \
-        --time-limit-min "$minutes" ${PAPER_FLAGS:-} > "$log" 2>&1 & rows+=($!)
-    done
     # the GPU's load and memory while the rows share it: what decides how many rows a call runs
     monitor=; if [ "$DEVICE" = cuda ] && command -v nvidia-smi > /dev/null; then
       nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used,memory.total --format=csv -l 15 \
         >> "$L/gpu_load.txt" 2>&1 & monitor=$!
     fi
-    wait "${rows[@]}"; [ -n "$monitor" ] && kill "$monitor" 2> /dev/null
+    # ROWS_AT_ONCE rows train at a time, the next one starting as one ends, each for what the deadline leaves at its
+    # start less startup and one chunk's slack (PAPER_MIN only shortens it): no row is killed by the call's timeout
+    # before its last chunk is recorded, and a row with less than a minute of it left waits for the next call
+    rows=(); for r in ${ROWS:-table5:baseline:1}; do
+      while :; do
+        alive=(); for pid in "${rows[@]}"; do kill -0 "$pid" 2> /dev/null && alive+=("$pid"); done
+        (( ${#alive[@]} < ${ROWS_AT_ONCE:-2} )) && break
+        wait -n "${alive[@]}"
+      done
+      if (( $(left) < 210 )); then echo "$r: $(left) s to the deadline, not started: it waits for the next call"; continue; fi
+      minutes=$(python3 -c "print(min(($(left) - 150) / 60, ${PAPER_MIN:-1e9}))")
+      IFS=: read -r table row seed root <<< "$r"; root=${root:-$ROOT}; stamp=$(date -u +%Y-%m-%dT%H%M%S)
+      log=$L/$(basename "$root")_${table}_${row}_${seed}_$stamp.log  # a call's second paper stage keeps the first's log
+      echo "$log $root/console/${stamp}_${table}_${row}_$seed.log.gz" >> "$W/console_logs"
+      echo "$r: started at $stamp for $minutes min"
+      timeout "$(left 20)" python3 scripts/paper.py "$table" "$row" --root "$root" --device "$DEVICE" --seed "$seed" \
+        --time-limit-min "$minutes" ${PAPER_FLAGS:-} > "$log" 2>&1 & rows+=($!)
+    done
+    for pid in "${rows[@]}"; do wait "$pid" 2> /dev/null; done  # not a bare wait: the monitor never ends
+    [ -n "$monitor" ] && kill "$monitor" 2> /dev/null
     for root in results/campaign*; do python3 scripts/paper.py status --root "$root" | tail -10; done ;;
   factors)
     timeout "$(left 20)" python3 scripts/bench.py --device cuda --num-envs 4096 --steps 250 \
@@ -202,10 +227,11 @@ PY
       --adversary "$adversary" --budget.sim2sim-trials 0 ${EVAL_FLAGS:-} \
       --out "$W/report" > "$L/report.log" 2>&1
     [ -s "$W/report/results.json" ] && tar -C "$W" -czf "$OUT/report.tgz" report
-    grep "^\[" "$L/report.log" || tail -5 "$L/report.log" ;;
+    grep "^\[" "$L/report.log" | grep -v " of [0-9]* steps, [0-9]* s$" || tail -5 "$L/report.log" ;;  # no progress
   cache)
+    newer=(); [ -f "$W/cache_carried" ] && newer=(-newer "$W/cache_carried")  # else the machine compiled them all
     echo "kernel cache: $(find ~/.cache/warp -name '*.cubin' | wc -l) CUDA modules, $(find ~/.cache/warp -name '*.cu' \
-      | wc -l) of them compiled on this machine" | tee "$L/kernel_cache.txt"
+      "${newer[@]}" | wc -l) of them compiled on this machine" | tee "$L/kernel_cache.txt"
     tar -C ~/.cache -czf - warp | split -b 15M -d - "$OUT/warpcache.tgz.part"; ls -la "$OUT" | grep warpcache ;;
   pack) ;;  # on exit (trap above)
 esac; done

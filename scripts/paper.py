@@ -10,6 +10,7 @@
     python scripts/paper.py victim --report RESULTS_JSON [--root DIR]   # judge Stage I as the campaign's victim
     python scripts/paper.py park --keep ROW|FOLDER... [--root DIR]   # finished checkpoints out of the carried tree
     python scripts/paper.py unpark [--keep ROW|FOLDER...] [--root DIR]   # back from git history (all without --keep)
+    python scripts/paper.py unpack CALL_DIR     # a device call's return (gpu_session.sh pack) into this tree
     python scripts/paper.py kernel-cache [--out .warpcache.tgz]   # a GPU's kernel cache, compiled on this CPU
 
 table5 rows: baseline (Stage I), shi, no_privileged, no_rnd, no_stochastic, ours. table4 rows
@@ -35,12 +36,12 @@ from typing import Annotated
 
 import tyro
 
-from warpadv.campaign import experiments, ledger, parking
+from warpadv.campaign import experiments, ledger, parking, returns
 from warpadv.errors import UserError, run_cli
 
 USAGE = ("usage: paper.py {table5,table4,memory} ROW [--stage all|attack|finetune] [--root DIR] "
          "[--reward-weights paper|tuned] [flags] | paper.py fig2 ... | paper.py status | paper.py results | "
-         "paper.py victim ... | paper.py park|unpark --keep ... | paper.py kernel-cache")
+         "paper.py victim ... | paper.py park|unpark --keep ... | paper.py unpack CALL_DIR | paper.py kernel-cache")
 
 
 def fig2(log_dirs: Annotated[tuple[str, ...], tyro.conf.Positional] = (), root: str = "logs/paper",
@@ -105,6 +106,17 @@ def unpark(keep: tuple[str, ...] = (), root: str = "logs/paper") -> None:
     _travel_line(root)
 
 
+def unpack(call_dir: Annotated[str, tyro.conf.Positional]) -> None:
+    """Unpack a device call's return (the folder its files came back to: gpu_session.sh pack's campaign.tar.part*,
+    warpcache.tgz.part*) into this tree: each stage folder that trained further there, new console logs, the
+    kernel cache; an older return never overwrites a newer state. Then commit before the next call."""
+    if not Path(call_dir).is_dir():
+        raise UserError(f"no folder {call_dir}: give the folder a device call's files came back to")
+    for line in returns.unpack(Path(call_dir)):
+        print(line)
+    print("now commit it (git add -A results; git commit), before or while the next call runs")
+
+
 def kernel_cache(out: str = ".warpcache.tgz", tables: tuple[str, ...] = ()) -> None:
     """Compile, on this CPU, the CUDA kernels every row's stages and the evaluation load (--tables: default all), for
     the H100's and H200's sm_90, into --out: the Warp cache a fresh device machine unpacks instead of compiling."""
@@ -143,7 +155,7 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 0
     commands = {"fig2": fig2, "status": status, "results": results, "tidy": tidy, "victim": victim, "park": park,
-                "unpark": unpark, "kernel-cache": kernel_cache}
+                "unpark": unpark, "unpack": unpack, "kernel-cache": kernel_cache}
     if argv[:1] and argv[0] in commands:
         return run_cli(lambda: tyro.cli(commands[argv[0]], args=argv[1:]))
     if len(argv) < 2 or argv[1].startswith("-"):

@@ -153,8 +153,11 @@ def test_random_push_nudges_fell_no_robot_and_bad_ranges_are_refused():
             ev.random_push_velocity(constant(0.0), push_range=push_range, pushes=pushes)
 
 
-def test_tracking_error_of_a_standing_robot_is_the_command_itself():
+def test_tracking_error_of_a_standing_robot_is_the_command_itself(capsys):
     r = ev.tracking_error(constant(0.0), num_envs=3, steps=40, command_range=(1.0, 1.0), level=0, randomize=False)
+    lines = capsys.readouterr().err.splitlines()  # its progress: a line each tenth of its steps
+    assert [line.split(",")[0] for line in lines if line.startswith("[tracking]")] == [
+        f"[tracking] {4 * i} of 40 steps" for i in range(1, 11)]
     # Commands are all (1, 1, 1) and the robot stands: |v_xy error| ~ sqrt(2), |w_z error| ~ 1.
     assert len(r["lin_vel_error"]) == len(r["ang_vel_error"]) == 3
     assert r["lin_vel_error_mean"] == pytest.approx(math.sqrt(2), abs=0.2)

@@ -174,10 +174,11 @@ class Killed(Exception):
 
 
 def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A kill leaves progress.json as its call wrote it before training, every periodic checkpoint and no summary
-    or curves.csv. `paper.py tidy` (what gpu_session.sh runs before it packs) exports the curves and keeps the
-    newest checkpoint; the next call resumes from it for exactly the iterations left, and a changed
-    --time-limit-min keeps the stage."""
+    """A kill leaves progress.json as its call wrote it before training, its chunk's start (ledger.PENDING), every
+    periodic checkpoint and no summary or curves.csv. `paper.py tidy` (what gpu_session.sh runs before it packs)
+    exports the curves, keeps the newest checkpoint and records the chunk by it; the next call resumes from it for
+    exactly the iterations left (recording a killed chunk tidy did not see), and a changed --time-limit-min keeps
+    the stage."""
     import warpadv.learning.train
 
     flags = (*SMOKE, "--iterations", "8", "--ppo.save-interval", "2")
@@ -199,6 +200,10 @@ def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch
                             capture_output=True, text=True, cwd=ROOT)
     assert result.returncode == 0 and str(log_dir) in result.stdout, result.stderr[-2000:]
     assert [f.name for f in log_dir.glob("model_*.pt*")] == ["model_2.pt"]
+    killed = json.loads((log_dir / "progress.json").read_text())  # tidy recorded the killed chunk from its start
+    assert killed["done"] == 3 and [c["iterations"] for c in killed["chunks"]] == [3]
+    assert killed["chunks"][0]["stop_reason"].startswith("killed") and killed["chunks"][0]["wall_time_s"] > 0
+    assert not (log_dir / ledger.PENDING).exists()
     assert ledger.read_curves(log_dir, "count_per_step")[0] == [0, 1, 2]
     os.utime(log_dir / "curves.csv", ns=(1, 1))
     ledger.tidy(tmp_path)  # nothing new: the curves stay as they were (a device call packs what changed)
@@ -210,8 +215,10 @@ def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch
     assert (third["start_iteration"], third["iterations"]) == (5, 3) and Path(third["checkpoint"]).name == "model_7.pt"
     progress = json.loads((log_dir / "progress.json").read_text())
     assert (progress["first"], progress["done"], progress["finished"]) == (0, 8, True)
-    assert [c["setup_s"] > 0 for c in progress["chunks"]] == [True]  # the killed calls wrote no chunk record
-    assert time.strptime(progress["chunks"][0]["started_utc"], "%Y-%m-%dT%H:%M:%SZ")  # its place in time
+    # the killed calls' chunks recorded from their checkpoints: by tidy, and by the next call that found one
+    assert [(c["start_iteration"], c["iterations"]) for c in progress["chunks"]] == [(0, 3), (3, 2), (5, 3)]
+    assert [c["setup_s"] is None for c in progress["chunks"]] == [True, True, False]
+    assert all(time.strptime(c["started_utc"], "%Y-%m-%dT%H:%M:%SZ") for c in progress["chunks"])  # in time
     assert ledger.read_curves(log_dir, "count_per_step")[0] == list(range(8))  # every chunk's curve, merged
 
 
@@ -229,6 +236,40 @@ def test_a_finetune_in_chunks_runs_its_length_after_the_victims_iterations(root:
     assert first["iterations"] + second["iterations"] == 5
     progress = json.loads((experiments.finetune_dir(tmp_path, "ours") / "progress.json").read_text())
     assert (progress["first"], progress["done"], progress["finished"]) == (start, 5, True)
+
+
+@pytest.mark.parametrize("attack_min, finetune_limit", [(3.0, 2.0), (4.8, None)])
+def test_a_rows_time_limit_bounds_its_stages_together(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                      attack_min: float, finetune_limit: float | None) -> None:
+    """An adversary that finishes inside the row's --time-limit-min leaves its finetune the rest (so a device
+    call's timeout never kills the finetune before its chunk is recorded), and none worth a start: the next call."""
+    clock, trained = [100.0], []
+
+    def train_stage(args: list[str]) -> dict:
+        trained.append(args)
+        if args[1] == "attack":  # finished in attack_min minutes
+            clock[0] += 60 * attack_min
+            log_dir = Path(args[args.index("--log-dir") + 1])
+            log_dir.mkdir(parents=True)
+            (log_dir / "progress.json").write_text(json.dumps({"finished": True}))
+            (log_dir / "summary.json").write_text(json.dumps({"checkpoint": str(log_dir / "model_9.pt")}))
+        return {"task": args[1]}
+
+    monkeypatch.setattr(experiments.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(ledger, "train_stage", train_stage)
+    monkeypatch.setattr(ledger, "would_train", lambda args: False)
+    experiments.run("table5", "ours", root=tmp_path, flags=("--victim", "v.pt", "--time_limit_min=5", "--seed", "1"))
+    assert [experiments._time_limit(a) for a in trained] == [5, *([finetune_limit] if finetune_limit else [])]
+    assert all(a.count("--seed") == 1 and a[a.index("--seed") + 1] == "1" for a in trained)  # the others as given
+
+
+def test_a_rows_time_limit_is_the_last_one_given_as_tyro_reads_it() -> None:
+    flags = ["--seed", "1", "--time-limit-min", "9", "--time_limit_min=5"]
+    assert experiments._time_limit(flags) == 5 and experiments._time_limit(["--seed", "1"]) is None
+    assert experiments._with_time_limit(flags, 2) == ["--seed", "1", "--time-limit-min", "2.000"]
+    for bad in (["--time-limit-min"], ["--time-limit-min=soon"]):
+        with pytest.raises(UserError, match="--time-limit-min needs a number of minutes"):
+            experiments._time_limit(bad)
 
 
 def test_a_used_folder_refuses_other_flags_and_extends_to_more_iterations(root: Path, tmp_path: Path) -> None:

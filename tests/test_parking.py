@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,12 @@ from warpadv.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ("stage1/seed1", "adversary/full/seed1", "adversary/shi/seed1", "finetune/ours/seed1")
+
+
+def _save(checkpoint: Path, data: bytes) -> None:
+    """A checkpoint of distinct bytes, a zip as torch.save writes (the ledger takes no other for whole)."""
+    with zipfile.ZipFile(checkpoint, "w") as f:
+        f.writestr("data.pkl", data)
 
 
 def _git(repo: Path, *args: str) -> str:
@@ -36,7 +43,7 @@ def campaign(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
         (root / run / "progress.json").write_text(json.dumps({
             "args": ["--task", "attack"], "target": 4, "first": 0, "done": 4 if done else 2, "finished": done,
             "chunks": []}))
-        (root / run / f"model_{3 if done else 1}.pt").write_bytes(bytes([i]) * (1000 + i))
+        _save(root / run / f"model_{3 if done else 1}.pt", bytes([i]) * (1000 + i))
     (root / "campaign.json").write_text(json.dumps({"reward_weights": "paper"}))
     _git(tmp_path, "add", "-A")
     _git(tmp_path, "commit", "-qm", "campaign")
@@ -76,7 +83,7 @@ def test_park_keeps_what_the_rows_train_on_and_unpark_brings_back_the_same_bytes
 
 
 def test_park_refuses_a_checkpoint_not_committed_as_it_is(campaign: Path) -> None:
-    (campaign / "finetune/ours/seed1/model_3.pt").write_bytes(b"trained on since")
+    _save(campaign / "finetune/ours/seed1/model_3.pt", b"trained on since")
     with pytest.raises(UserError, match="model_3.pt is not committed as it is: commit it first"):
         experiments.park(campaign, ["table5:shi:1"])
     # checked before any left: adversary/full, parked first otherwise, is still in the tree and nothing is staged
@@ -140,12 +147,12 @@ def test_a_record_superseded_by_a_checkpoint_trained_since_is_never_written_over
     experiments.park(campaign, ["table5:shi:1"])
     _git(Path.cwd(), "commit", "-qm", "park")
     retrained = campaign / "finetune/ours/seed1/model_7.pt"  # trained afresh since (progress.json deleted)
-    retrained.write_bytes(b"new weights")
+    _save(retrained, b"new weights")
     assert [e["parked"] for e in ledger.ledger(campaign) if e["run"] == "finetune/ours"] == [None]
     assert parking.restore(campaign, [campaign / "finetune/ours/seed1"]) == []
     assert parking.unpark(campaign) == ["adversary/full/seed1/model_3.pt"]  # the stale record dropped, not written
     assert sorted(p.name for p in retrained.parent.glob("model_*.pt")) == ["model_7.pt"]
-    assert retrained.read_bytes() == b"new weights" and not (campaign / parking.PARKED).exists()
+    assert zipfile.ZipFile(retrained).read("data.pkl") == b"new weights" and not (campaign / parking.PARKED).exists()
 
 
 def test_each_stage_restores_only_what_it_trains_on(campaign: Path) -> None:

@@ -4,6 +4,7 @@ checkpoint, and a bad checkpoint fails with one line before any simulator is bui
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import subprocess
@@ -190,6 +191,11 @@ def test_a_killed_run_resumes_from_its_newest_checkpoint(tmp_path: Path, capsys)
     written = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert summary["stop_reason"] == written["stop_reason"] == "enough for this test"
     assert "stopped after iteration" in capsys.readouterr().out
+    # A stage killed after its final save resumes for 0 iterations: its summary names that checkpoint, no new one.
+    last = summary["checkpoint"]
+    done = train(dataclasses.replace(task, iterations=0, resume=last))
+    assert (done["checkpoint"], done["start_iteration"], done["iterations"]) == (last, newest + 3, 0)
+    assert max(int(p.stem[6:]) for p in (tmp_path / "r").glob("model_*.pt")) == int(Path(last).stem[6:])
 
 
 # ---------------------------------------------------------------- validation, before any env is built

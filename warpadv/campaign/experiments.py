@@ -200,6 +200,35 @@ def _has(flags: Sequence[str], name: str) -> bool:
     return any(f == name or f.startswith(name + "=") for f in flags)
 
 
+MIN_STAGE_MIN = 0.5
+"""The fewest minutes of a row's --time-limit-min worth starting its next stage for (setup and one chunk)."""
+
+
+def _time_limit_at(flags: Sequence[str]) -> list[tuple[int, int]]:
+    """(index, width) of each --time-limit-min in flags, either spelling: width 2 for `name value`, 1 for `name=v`."""
+    return [(i, 1 if "=" in f else 2) for i, f in enumerate(flags)
+            if f.partition("=")[0].replace("_", "-") == "--time-limit-min"]
+
+
+def _time_limit(flags: Sequence[str]) -> float | None:
+    """The minutes of --time-limit-min in flags (the last one, as tyro takes it); None without one."""
+    if not (at := _time_limit_at(flags)):
+        return None
+    i, width = at[-1]
+    value = flags[i].partition("=")[2] if width == 1 else (flags[i + 1] if i + 1 < len(flags) else "")
+    try:
+        return float(value)
+    except ValueError:
+        raise UserError(f"--time-limit-min needs a number of minutes, got '{value}': write it like "
+                        "--time-limit-min 8") from None
+
+
+def _with_time_limit(flags: Sequence[str], minutes: float) -> list[str]:
+    """flags with every --time-limit-min replaced by one of `minutes`."""
+    dropped = {j for i, width in _time_limit_at(flags) for j in range(i, i + width)}
+    return [f for j, f in enumerate(flags) if j not in dropped] + ["--time-limit-min", f"{minutes:.3f}"]
+
+
 def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "finetune"], root: Path,
                flags: Sequence[str], rewards: str = DEFAULT_REWARDS) -> list[str]:
     """The `scripts/train.py` arguments of one stage of a row under the root's reward set (user flags last,
@@ -304,8 +333,9 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
     """Train the stages of one row and return their summaries. `all` trains the row's adversary
     unless it has finished already, then its finetune; a stage cut short by --time-limit-min resumes
     where it stopped on the next call, and a finished one named by --stage (or Stage I) is extended to a
-    larger --iterations (pass 2). Flags go to every stage trained; `rewards` (--reward-weights) must match
-    the root's set, which its first command records."""
+    larger --iterations (pass 2). Flags go to every stage trained, but --time-limit-min bounds the row: a later
+    stage trains for what the earlier ones left of it. `rewards` (--reward-weights) must match the root's set,
+    which its first command records."""
     r, root, seed = row(table, name), Path(root), seed_of(flags)
     if _has(flags, "--reward-weights"):
         raise UserError("pass --reward-weights before the task flags, as paper.py's own option: the root records it")
@@ -321,9 +351,17 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
         raise UserError(f"{table} row '{name}' has no finetune stage: use --stage attack")
     else:
         stages = [stage]
-    summaries = []
+    summaries, limit, started = [], _time_limit(flags), time.monotonic()
     for s in stages:
-        args = stage_args(table, name, s, root, flags, rewards)
+        stage_flags = flags
+        if limit is not None and summaries:  # --time-limit-min bounds the row: a later stage gets what is left
+            left = limit - (time.monotonic() - started) / 60
+            if left < MIN_STAGE_MIN:
+                print(f"{table} {name}: {max(left, 0):.1f} of --time-limit-min {limit:g} left; "
+                      f"its {s} waits for the next call")
+                break
+            stage_flags = _with_time_limit(flags, left)
+        args = stage_args(table, name, s, root, stage_flags, rewards)
         print("$ python scripts/train.py " + shlex.join(args))
         if ledger.would_train(args):  # what it trains on back in the tree, where it was parked
             for restored in parking.restore(root, stage_reads(table, name, s, root, seed, flags)):

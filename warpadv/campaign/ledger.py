@@ -5,8 +5,8 @@ first iteration, the iterations done and one record per chunk: date, device, ite
 command) and `curves.csv` (the logged curves of every chunk, merged by iteration). TensorBoard event
 files stay out of git, so the curves outlive the machine that wrote them. `train_stage` runs one chunk
 of a stage (resuming it, extending it to a larger --iterations, refusing other flags); `tidy` brings a
-folder that a killed chunk left back to that form; `ledger(root)` gives one entry per run and
-`paper.py status` prints them.
+folder that a killed chunk left back to that form, the chunk recorded by its newest checkpoint;
+`ledger(root)` gives one entry per run and `paper.py status` prints them.
 """
 
 from __future__ import annotations
@@ -19,7 +19,9 @@ import fcntl
 import io
 import json
 import statistics
+import sys
 import time
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -78,26 +80,42 @@ def read_curves(log_dir: Path, column: str) -> tuple[list[int], list[float]]:
     return [i for i, _ in pairs], [v for _, v in pairs]
 
 
-def _checkpoints(log_dir: Path) -> list[Path]:
+def model_files(log_dir: Path) -> list[Path]:
     """A run's model_<iteration>.pt files, oldest first."""
-    return sorted(Path(log_dir).glob("model_*.pt"), key=lambda f: int(f.stem.split("_")[1]))
+    return sorted(Path(log_dir).glob("model_*.pt"), key=parking.checkpoint_iteration)
 
 
-def _newest(log_dir: Path) -> Path | None:
+def _checkpoints(log_dir: Path) -> list[Path]:
+    """A run's whole checkpoints, oldest first: a file a killed copy cut short has no zip directory at its end
+    (Runner.save itself writes a temporary file and renames it)."""
+    return [f for f in model_files(log_dir) if zipfile.is_zipfile(f)]
+
+
+def newest_checkpoint(log_dir: Path) -> Path | None:
+    """What a resume starts from: the run's newest whole checkpoint."""
     saved = _checkpoints(log_dir)
     return saved[-1] if saved else None
 
 
 def prune_checkpoints(log_dir: Path) -> Path | None:
-    """Keep only the newest model_*.pt of a run (what a resume needs) and return it."""
-    saved = _checkpoints(log_dir)
-    for old in saved[:-1]:
-        old.unlink()
-    return saved[-1] if saved else None
+    """Keep only the newest whole model_*.pt of a run (what a resume needs) and return it."""
+    newest = newest_checkpoint(log_dir)
+    for old in model_files(log_dir):
+        if old != newest:
+            old.unlink()
+    return newest
 
 
-def _runs(root: Path) -> list[Path]:
+def run_dirs(root: Path) -> list[Path]:
+    """Every stage folder under root (one that train_stage has run: it holds progress.json)."""
     return sorted(p.parent for p in root.glob("**/progress.json"))
+
+
+def reach(log_dir: Path) -> int:
+    """The iterations a stage has trained: its chunks' record, or further where a killed chunk left checkpoints
+    beyond it (the next chunk resumes from them and records them)."""
+    progress, newest = read_progress(log_dir) or {"done": 0, "first": 0}, newest_checkpoint(log_dir)
+    return max(progress["done"], parking.checkpoint_iteration(newest) + 1 - progress["first"] if newest else 0)
 
 
 def tail_mean(log_dir: Path, column: str) -> float | None:
@@ -118,10 +136,10 @@ def ledger(root: str | Path) -> list[dict]:
     root = Path(root)
     verdict = read_campaign(root).get("victim")
     entries = []
-    for run in _runs(root):
+    for run in run_dirs(root):
         progress = read_progress(run)
         chunks = progress.get("chunks", [])
-        newest = _newest(run)
+        newest = newest_checkpoint(run)
         parked = parking.parked_in(root, run)
         summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() else {}
         task = json.loads((run / "task.json").read_text()) if (run / "task.json").is_file() else {}
@@ -130,7 +148,7 @@ def ledger(root: str | Path) -> list[dict]:
             "seed": int(run.name[4:]) if run.name[4:].isdigit() else None,
             "task": progress["args"][1],
             "reward_weights": task.get("reward_weights"),
-            "done": progress["done"],
+            "done": reach(run),
             "target": progress["target"],
             "finished": progress["finished"],
             "num_envs": summary.get("num_envs"),
@@ -146,7 +164,8 @@ def ledger(root: str | Path) -> list[dict]:
             "terrain_level": tail_mean(run, "terrain_level"),
             "lin_vel_error": tail_mean(run, "lin_vel_error"),
             "terrain_level_by_type": summary.get("terrain_level_by_type"),
-            "env_steps_per_s": statistics.mean(c["env_steps_per_s"] for c in chunks) if chunks else None,
+            "env_steps_per_s": statistics.mean(rates) if (rates := [c["env_steps_per_s"] for c in chunks
+                                                                    if c["env_steps_per_s"] is not None]) else None,
             "chunks": chunks,
             **({"victim": verdict} if run == root / "stage1" / "seed1" else {}),
         })
@@ -160,7 +179,8 @@ def side_by_side(entries: list[dict]) -> list[dict]:
     spans = []
     for e in entries:
         for c in e["chunks"]:
-            if c.get("started_utc"):  # chunks recorded before it was logged have no place in time
+            if c.get("started_utc") and c.get("wall_time_s"):  # chunks recorded before it was logged, or killed
+                # where their checkpoint gave no save time, have no place in time
                 start = calendar.timegm(time.strptime(c["started_utc"], "%Y-%m-%dT%H:%M:%SZ"))
                 spans.append((start, start + c["wall_time_s"], c, f"{e['run']}/seed{e['seed']}"))
     groups: list[list] = []
@@ -322,6 +342,7 @@ def train_stage(args: list[str]) -> dict:
     task.validate()  # bad input fails here, before this folder's record changes
     log_dir = Path(task.log_dir)
     with _only_writer(log_dir):
+        record_killed_chunk(log_dir)  # held alone: a chunk start left behind is one a kill cut off
         progress = read_progress(log_dir)
         if progress is None:
             progress = {"args": args, "target": task.iterations, "first": start_iteration(task), "done": 0,
@@ -336,7 +357,7 @@ def train_stage(args: list[str]) -> dict:
             print(f"{log_dir}: finished already ({progress['done']} iterations)")
             return json.loads((log_dir / "summary.json").read_text())
         progress["args"] = args
-        newest = _newest(log_dir)
+        newest = newest_checkpoint(log_dir)
         if newest is None and progress["done"] > 0:  # a fresh start here would silently throw its iterations away
             root = next((p for p in log_dir.parents if (p / "campaign.json").is_file()), log_dir.parent)
             raise UserError(f"{log_dir} has trained {progress['done']} iterations but holds no checkpoint: if it is "
@@ -352,6 +373,8 @@ def train_stage(args: list[str]) -> dict:
             print(f"{log_dir}: resuming from {newest.name}, {to_go} of {progress['target']} iterations to go"
                   + (" (its Adam moments were dropped when it finished: they start afresh)" if fresh_moments else ""))
         (log_dir / "progress.json").write_text(json.dumps(progress, indent=1))
+        start = int(saved["iter"]) + 1 if newest is not None else progress["first"]
+        (log_dir / PENDING).write_text(json.dumps(_pending(task, start)))
         summary = train(task)
         reason = summary.get("stop_reason")
         progress["done"] = summary["start_iteration"] + summary["iterations"] - progress["first"]
@@ -366,8 +389,59 @@ def train_stage(args: list[str]) -> dict:
             "plateau_iteration": summary.get("plateau_iteration"), "command": summary["command"],
             **({"fresh_optimizer_moments": True} if fresh_moments else {})})
         (log_dir / "progress.json").write_text(json.dumps(progress, indent=1))
-        tidy_run(log_dir)
+        (log_dir / PENDING).unlink()
+        _tidy(log_dir)
     return summary
+
+
+PENDING = "chunk.json"
+"""A chunk's start, written before it trains and removed once its record is written: a kill leaves it behind."""
+
+
+def _pending(task, start_iteration: int) -> dict:
+    from ..learning.train import device_name, env_count, resolve_device
+
+    device = resolve_device(task.device)
+    return {"date": time.strftime("%Y-%m-%d", time.gmtime()), "device_name": device_name(device),
+            "start_iteration": start_iteration, "num_envs": env_count(task, device),
+            "steps_per_env": task.ppo.num_steps_per_env,
+            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "command": " ".join(["python", *sys.argv])}  # as train's summary gives it
+
+
+def _saved_unix(checkpoint: Path) -> float | None:
+    import torch  # here: `paper.py status` needs no torch
+
+    infos = torch.load(checkpoint, map_location="cpu", weights_only=False).get("infos")
+    return infos.get("saved_unix") if isinstance(infos, dict) else None
+
+
+def record_killed_chunk(log_dir: Path) -> bool:
+    """Record the chunk a kill left unrecorded (its PENDING start) by the newest checkpoint it wrote: iterations to
+    it, wall time from the chunk's start (setup included) to that checkpoint's save (None where the checkpoint
+    does not say). A start the record already covers (a kill between the two writes) is dropped. Returns whether
+    it recorded. Call it holding the folder (_only_writer): a live chunk's start is no killed one."""
+    pending_path, progress = Path(log_dir) / PENDING, read_progress(log_dir)
+    if not pending_path.is_file() or progress is None:
+        return False
+    pending, newest = json.loads(pending_path.read_text()), newest_checkpoint(log_dir)
+    iterations = (parking.checkpoint_iteration(newest) + 1 if newest else 0) - pending["start_iteration"]
+    recorded = pending["start_iteration"] < progress["first"] + progress["done"]
+    if iterations > 0 and not recorded:
+        started = calendar.timegm(time.strptime(pending["started_utc"], "%Y-%m-%dT%H:%M:%SZ"))
+        saved = _saved_unix(newest)
+        wall = max(saved - started, 1.0) if saved is not None else None
+        progress["chunks"].append({
+            **{k: pending[k] for k in ("date", "device_name", "start_iteration", "num_envs")}, "iterations": iterations,
+            "env_steps_per_s": (round(pending["num_envs"] * pending["steps_per_env"] * iterations / wall)
+                                if wall else None),
+            "wall_time_s": round(wall, 1) if wall else None, "setup_s": None, "started_utc": pending["started_utc"],
+            "stop_reason": "killed: recorded from its newest checkpoint", "plateau_iteration": None,
+            "command": pending["command"]})
+        progress["done"] = max(progress["done"], pending["start_iteration"] + iterations - progress["first"])
+        (Path(log_dir) / "progress.json").write_text(json.dumps(progress, indent=1))
+    pending_path.unlink()
+    return iterations > 0 and not recorded
 
 
 def drop_optimizer_moments(checkpoint: Path) -> bool:
@@ -389,22 +463,30 @@ def drop_optimizer_moments(checkpoint: Path) -> bool:
     return True
 
 
-def tidy_run(log_dir: Path) -> None:
-    """The curves into curves.csv and only the newest checkpoint kept: what a chunk leaves when it ends, and
-    what a killed chunk's folder is brought back to (gpu_session.sh runs `paper.py tidy` before it packs). A
-    finished adversary or finetune drops its Adam moments; Stage I keeps them, since Stage III goes on with them."""
+def tidy_run(log_dir: Path) -> bool:
+    """The curves into curves.csv, only the newest checkpoint kept and a killed chunk recorded: what a chunk leaves
+    when it ends, and what a killed chunk's folder is brought back to (gpu_session.sh runs `paper.py tidy` before it
+    packs). A finished adversary or finetune drops its Adam moments; Stage I keeps them, since Stage III goes on
+    with them. Returns False, touching nothing, while a chunk trains in the folder."""
+    try:
+        with _only_writer(log_dir):
+            _tidy(log_dir)
+    except UserError:
+        return False
+    return True
+
+
+def _tidy(log_dir: Path) -> None:
     export_curves(log_dir)
-    for partial in Path(log_dir).glob("model_*.pt.partial"):  # a drop_optimizer_moments killed mid-write
-        partial.unlink()
+    for partial in [*Path(log_dir).glob("model_*.pt.partial"), *Path(log_dir).glob("model_*.pt.tmp")]:
+        partial.unlink()  # a save or drop_optimizer_moments killed mid-write
     newest = prune_checkpoints(log_dir)
+    record_killed_chunk(log_dir)
     progress = read_progress(log_dir)
     if newest is not None and progress and progress["finished"] and progress["args"][1] != "locomotion":
         drop_optimizer_moments(newest)
 
 
 def tidy(root: str | Path) -> list[Path]:
-    """tidy_run every run folder under root; returns them."""
-    runs = _runs(Path(root))
-    for run in runs:
-        tidy_run(run)
-    return runs
+    """tidy_run every run folder under root; returns those it tidied (none that a chunk is training)."""
+    return [run for run in run_dirs(Path(root)) if tidy_run(run)]

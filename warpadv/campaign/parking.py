@@ -58,7 +58,8 @@ def _stage_record(root: Path) -> None:
         _git(root, "rm", "-q", "--cached", "--ignore-unmatch", "--", PARKED)
 
 
-def _iteration(path: str | Path) -> int:
+def checkpoint_iteration(path: str | Path) -> int:
+    """The iteration a model_<iteration>.pt names."""
     return int(Path(path).stem.split("_")[1])
 
 
@@ -70,7 +71,7 @@ def parked_in(root: str | Path, run: Path) -> tuple[str, dict] | None:
         return None
     rel = run.relative_to(Path(root).resolve())
     found = sorted(((p, r) for p, r in read_parked(root).items() if Path(p).parent == rel),
-                   key=lambda f: _iteration(f[0]))
+                   key=lambda f: checkpoint_iteration(f[0]))
     return found[-1] if found else None
 
 

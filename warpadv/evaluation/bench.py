@@ -17,6 +17,7 @@ import torch
 import warp as wp
 
 from ..learning.runner import Runner
+from ..learning.train import device_name
 from ..learning.env_state import base_env
 from ..simulation.config import EnvCfg, SolverCfg
 from ..simulation.env import Go2Env
@@ -176,7 +177,7 @@ def run(device: str, num_envs: list[int], steps: int, iterations: int) -> dict:
 def _device_info(device: str) -> dict:
     return {
         "device": device,
-        "device_name": torch.cuda.get_device_name(0) if device.startswith("cuda") else "cpu",
+        "device_name": device_name(device),
         "versions": {"warp": wp.__version__, "torch": torch.__version__, "newton": __import__("newton").__version__},
     }
 

@@ -10,6 +10,8 @@ stays on unless `randomize=False` asks for the nominal robot.
 from __future__ import annotations
 
 import math
+import sys
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 from functools import partial
@@ -76,11 +78,29 @@ def make_env(policy: PolicyLike, num_envs: int, device: str, seed: int, victim_s
     return env, as_policy(policy, env, victim_spec)
 
 
-def rollout(env, policy: Policy, steps: int) -> Iterator[torch.Tensor]:
+class Progress:
+    """A metric's steps so far, one stderr line each tenth of them: at 240 agents on the cpu a metric takes minutes.
+    Host counting only, so no step waits on the device."""
+
+    def __init__(self, label: str, total: int):
+        self.label, self.total, self.done, self.start = label, max(total, 1), 0, time.monotonic()
+        self.next_line = self.total / 10
+
+    def tick(self) -> None:
+        self.done += 1
+        if self.done >= self.next_line:
+            print(f"[{self.label}] {self.done} of {self.total} steps, {time.monotonic() - self.start:.0f} s",
+                  file=sys.stderr, flush=True)
+            self.next_line += self.total / 10
+
+
+def rollout(env, policy: Policy, steps: int, progress: Progress | None = None) -> Iterator[torch.Tensor]:
     """Step `env` with `policy` and yield each step's dones (bool); code between yields runs between steps."""
     obs = env.get_observations()
     for _ in range(steps):
         obs, _, dones, _ = env.step(policy(obs))
+        if progress is not None:
+            progress.tick()
         yield dones.bool()
 
 
@@ -169,9 +189,11 @@ def attack_success(victim: PolicyLike, adversary: str | Path | None = None, num_
         # its observations carry the adversary's noise; its GRU state or history as its checkpoint's --memory
         vec = under_frozen_adversary(env, attack_state, Path(adversary), privileged, seed=seed)
     counter = TerminationCounter(len(TERMINATION_TERMS), env.device)
+    progress = Progress("attack-success" if adversary is not None else "attack-success, clean", steps)
     obs = vec.get_observations()
     for _ in range(steps):
         obs, _, done, extras = vec.step(policy(obs))
+        progress.tick()
         # Hard terminations: a term fires only on a step that ends the episode.
         counter.add(env.terminated_by * (env.non_finite == 0)[:, None], done.bool(), extras["time_outs"].bool())
     return {"adversary": str(adversary) if adversary is not None else None, "num_envs": num_envs,
@@ -221,8 +243,9 @@ def min_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cp
     alive = torch.ones(num_envs, dtype=torch.bool, device=env.device)
     unpushed = torch.zeros_like(alive)
     last_push = 0.0
+    progress = Progress("min-push", (pushes + 1) * interval)  # at most: it stops once every robot fell
     for k in range(pushes + 1):
-        for done in rollout(env, policy, interval):
+        for done in rollout(env, policy, interval, progress):
             fell = alive & done
             if k == 0:
                 unpushed |= fell
@@ -269,8 +292,9 @@ def random_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = 
     score = torch.full((num_envs,), math.inf, device=env.device)
     falls, unpushed = (torch.zeros(num_envs, dtype=torch.long, device=env.device) for _ in range(2))
     last_push = torch.zeros(num_envs, device=env.device)  # 0: not pushed since the start or a reset
+    progress = Progress("random-push", (pushes + 1) * interval)
     for k in range(pushes + 1):
-        for done in rollout(env, policy, interval):
+        for done in rollout(env, policy, interval, progress):
             felled = done & (last_push > 0)
             score = torch.where(felled, torch.minimum(score, last_push), score)
             falls += felled.long()
@@ -307,7 +331,7 @@ def tracking_error(policy: PolicyLike, num_envs: int = 240, steps: int = 1000, d
                            randomize=randomize)
     lin, ang, count = (torch.zeros(num_envs, device=env.device) for _ in range(3))
     cmd = env.commands.clone()  # the command the policy is acting on (the env resamples after physics)
-    for done in rollout(env, policy, steps):
+    for done in rollout(env, policy, steps, Progress("tracking", steps)):
         live = (~done).float()
         lin += live * torch.linalg.norm(cmd[:, :2] - env.lin_vel_b[:, :2], dim=1)
         ang += live * (cmd[:, 2] - env.ang_vel_b[:, 2]).abs()
@@ -340,7 +364,7 @@ def stairs(policy: PolicyLike, num_envs: int = 240, device: str = "cpu", terrain
     fell = torch.zeros_like(active)
     time_to_top = torch.full((num_envs,), math.nan, device=env.device)
     hesitation = torch.zeros(num_envs, device=env.device)
-    for i, done in enumerate(rollout(env, policy, steps)):
+    for i, done in enumerate(rollout(env, policy, steps, Progress(f"stairs, {terrain}", steps))):
         fell |= active & done
         active &= ~done
         hesitation += env.step_dt * (active & (env.lin_vel_b[:, 0] < 0.1)).float()

@@ -10,6 +10,7 @@ Runner.save writes rsl-rl's checkpoint with warpadv's training state in its `inf
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable
 
 import torch
@@ -124,7 +125,9 @@ class Runner(OnPolicyRunner):
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = {**self.meta, "obs_groups": self.cfg["obs_groups"], "env_state": env_state(self.env),
-                          "task_state": self.task_state() if self.task_state else {}, **(infos or {})}
+                          "task_state": self.task_state() if self.task_state else {},
+                          "saved_unix": time.time(),  # a killed chunk's record ends here (campaign/ledger.py)
+                          **(infos or {})}
         torch.save(saved, f"{path}.tmp")
         os.replace(f"{path}.tmp", path)
         self.logger.save_model(path, self.current_learning_iteration)

@@ -26,6 +26,16 @@ def resolve_device(requested: str | None) -> str:
     return "cuda:0" if requested == "cuda" else requested
 
 
+def device_name(device: str) -> str:
+    """The name a summary and a chunk record give the device: the GPU's model, or cpu."""
+    return torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu"
+
+
+def env_count(task, device: str) -> int:
+    """--num-envs, or the task's default on this device."""
+    return task.num_envs if task.num_envs is not None else task.default_num_envs(device)
+
+
 def load_runner_state(runner: Runner, path: str, what: str = "--resume") -> dict:
     """Restore networks, optimizers and RND from `path`; the runner then goes on with the iteration after
     the checkpoint's. Returns the checkpoint's warpadv infos."""
@@ -95,7 +105,7 @@ def train(task) -> dict:
             raise UserError("torchrun with several ranks needs a CUDA GPU per rank (rsl-rl-lib reduces over NCCL)")
         task = dataclasses.replace(task, device=f"cuda:{os.getenv('LOCAL_RANK', '0')}", seed=task.seed + rank)
     device = resolve_device(task.device)
-    num_envs = task.num_envs if task.num_envs is not None else task.default_num_envs(device)
+    num_envs = env_count(task, device)
     if num_envs <= 0:
         raise UserError(f"--num-envs must be positive, got {num_envs}")
     if task.iterations < 0:
@@ -126,7 +136,9 @@ def train(task) -> dict:
     if stop_reason is not None:
         print(f"stopped after iteration {runner.current_learning_iteration}: {stop_reason}")
     checkpoint = log_dir / f"model_{runner.current_learning_iteration}.pt"
-    if done == 0 and rank == 0:  # --iterations 0: the summary still names a checkpoint, as before
+    if done == 0 and task.resume:  # nothing trained: the run stands where its checkpoint left it
+        checkpoint = Path(task.resume)
+    elif done == 0 and rank == 0:  # --iterations 0: the summary still names a checkpoint, as before
         runner.save(str(checkpoint))
     runner.logger.close()
     rewards, lengths = runner.logger.rewbuffer, runner.logger.lenbuffer
@@ -135,7 +147,7 @@ def train(task) -> dict:
         "task": task.name,
         "command": " ".join(["python", *sys.argv]),
         "device": device,
-        "device_name": torch.cuda.get_device_name(0) if device.startswith("cuda") else "cpu",
+        "device_name": device_name(device),
         "num_envs": num_envs,
         "iterations": done,
         "stop_reason": stop_reason,
