@@ -36,7 +36,7 @@ from typing import Annotated
 
 import tyro
 
-from warpadv.campaign import experiments, ledger, parking, returns
+from warpadv.campaign import chunks, experiments, ledger, parking, returns
 from warpadv.errors import UserError, run_cli
 
 USAGE = ("usage: paper.py {table5,table4,memory} ROW [--stage all|attack|finetune] [--root DIR] "
@@ -77,7 +77,7 @@ def results(root: str = "logs/paper", table: str = "table4") -> None:
 def tidy(root: str = "logs/paper") -> None:
     """Bring every run under --root to what a finished chunk leaves: curves.csv merged from its event files, and
     only its newest checkpoint (a killed chunk leaves all of them)."""
-    for run in ledger.tidy(_campaign_root(root)):
+    for run in chunks.tidy(_campaign_root(root)):
         print(f"tidied {run}")
 
 

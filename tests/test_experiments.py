@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from warpadv.campaign import experiments, ledger
+from warpadv.campaign import chunks, experiments, ledger
 from warpadv.errors import UserError
 from warpadv.simulation.terrain import TERRAIN_TYPES
 
@@ -174,7 +174,7 @@ class Killed(Exception):
 
 
 def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A kill leaves progress.json as its call wrote it before training, its chunk's start (ledger.PENDING), every
+    """A kill leaves progress.json as its call wrote it before training, its chunk's start (chunks.PENDING), every
     periodic checkpoint and no summary or curves.csv. `paper.py tidy` (what gpu_session.sh runs before it packs)
     exports the curves, keeps the newest checkpoint and records the chunk by it; the next call resumes from it for
     exactly the iterations left (recording a killed chunk tidy did not see), and a changed --time-limit-min keeps
@@ -203,10 +203,10 @@ def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch
     killed = json.loads((log_dir / "progress.json").read_text())  # tidy recorded the killed chunk from its start
     assert killed["done"] == 3 and [c["iterations"] for c in killed["chunks"]] == [3]
     assert killed["chunks"][0]["stop_reason"].startswith("killed") and killed["chunks"][0]["wall_time_s"] > 0
-    assert not (log_dir / ledger.PENDING).exists()
+    assert not (log_dir / chunks.PENDING).exists()
     assert ledger.read_curves(log_dir, "count_per_step")[0] == [0, 1, 2]
     os.utime(log_dir / "curves.csv", ns=(1, 1))
-    ledger.tidy(tmp_path)  # nothing new: the curves stay as they were (a device call packs what changed)
+    chunks.tidy(tmp_path)  # nothing new: the curves stay as they were (a device call packs what changed)
     assert (log_dir / "curves.csv").stat().st_mtime_ns == 1
     with pytest.raises(Killed):  # killed again: iterations 3-4, counted from the newest checkpoint
         experiments.run("table5", "baseline", root=tmp_path, flags=(*flags, "--time-limit-min", "0.0001"))
@@ -256,8 +256,8 @@ def test_a_rows_time_limit_bounds_its_stages_together(tmp_path: Path, monkeypatc
         return {"task": args[1]}
 
     monkeypatch.setattr(experiments.time, "monotonic", lambda: clock[0])
-    monkeypatch.setattr(ledger, "train_stage", train_stage)
-    monkeypatch.setattr(ledger, "would_train", lambda args: False)
+    monkeypatch.setattr(chunks, "train_stage", train_stage)
+    monkeypatch.setattr(chunks, "would_train", lambda args: False)
     experiments.run("table5", "ours", root=tmp_path, flags=("--victim", "v.pt", "--time_limit_min=5", "--seed", "1"))
     assert [experiments._time_limit(a) for a in trained] == [5, *([finetune_limit] if finetune_limit else [])]
     assert all(a.count("--seed") == 1 and a[a.index("--seed") + 1] == "1" for a in trained)  # the others as given
@@ -277,7 +277,7 @@ def test_a_used_folder_refuses_other_flags_and_extends_to_more_iterations(root: 
     [first] = experiments.run("table4", "full", "attack", tmp_path, flags)
     log_dir = experiments.adversary_dir(tmp_path, "force_full")
     assert _moments(first["checkpoint"]) == 0  # finished: its Adam moments dropped
-    assert not ledger.drop_optimizer_moments(Path(first["checkpoint"]))  # once
+    assert not chunks.drop_optimizer_moments(Path(first["checkpoint"]))  # once
     with pytest.raises(UserError, match="holds a run of other flags .*repeat them"):
         experiments.run("table4", "full", "attack", tmp_path, (*flags, "--lambda-term", "5"))
     assert [f.name for f in log_dir.glob("model_*.pt")] == [Path(first["checkpoint"]).name]  # nothing lost

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from warpadv.campaign import experiments, ledger, parking
+from warpadv.campaign import chunks, experiments, ledger, parking
 from warpadv.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -126,7 +126,7 @@ def test_a_run_with_iterations_but_no_checkpoint_is_not_restarted_from_scratch(t
                                                        "finished": False, "chunks": []}))
     with pytest.raises(UserError, match="has trained 4 iterations but holds no checkpoint: if it is parked, run "
                                         "`python scripts/paper.py unpark"):
-        ledger.train_stage(args)
+        chunks.train_stage(args)
 
 
 def test_paper_py_park_prints_the_tree_a_call_carries_and_needs_keep(campaign: Path) -> None:
@@ -164,10 +164,10 @@ def test_each_stage_restores_only_what_it_trains_on(campaign: Path) -> None:
     assert experiments.stage_reads("table4", "full", "locomotion", root, seed=2) == [root / "stage1/seed2"]
     log_dir = root / "adversary/full/seed1"  # finished at 4 of 4: a rerun only says so, and needs nothing back
     args = ["--task", "attack", "--log-dir", str(log_dir), "--iterations", "4"]
-    assert not ledger.would_train(args)
-    assert ledger.would_train([*args[:-1], "6"])  # pass 2: a larger target trains on
-    assert not ledger.would_train([*args[:-1], "3"])
-    assert ledger.would_train(["--task", "attack", "--log-dir", str(root / "adversary/no_rnd/seed1")])  # in progress
+    assert not chunks.would_train(args)
+    assert chunks.would_train([*args[:-1], "6"])  # pass 2: a larger target trains on
+    assert not chunks.would_train([*args[:-1], "3"])
+    assert chunks.would_train(["--task", "attack", "--log-dir", str(root / "adversary/no_rnd/seed1")])  # in progress
     # asked before the restore: a parked adversary is no file yet, and that is no error here
-    assert ledger.would_train(["--task", "finetune", "--log-dir", str(root / "finetune/shi/seed1"), "--adversary",
+    assert chunks.would_train(["--task", "finetune", "--log-dir", str(root / "finetune/shi/seed1"), "--adversary",
                                str(root / "adversary/shi/seed1/model_9.pt")])

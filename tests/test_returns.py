@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from warpadv.campaign import ledger, returns
+from warpadv.campaign import chunks, ledger, returns
 from warpadv.errors import UserError
 
 
@@ -141,7 +141,7 @@ def test_unpack_refuses_what_is_no_campaign_return(tmp_path: Path) -> None:
 
 
 def _pending(log_dir: Path, start: int, started_utc: str = "2026-12-22T07:00:00Z") -> None:
-    (log_dir / ledger.PENDING).write_text(json.dumps({
+    (log_dir / chunks.PENDING).write_text(json.dumps({
         "date": "2026-12-22", "device_name": "NVIDIA H100 80GB HBM3", "start_iteration": start, "num_envs": 4096,
         "steps_per_env": 24, "started_utc": started_utc, "command": "python scripts/paper.py table5 ours"}))
 
@@ -156,17 +156,17 @@ def test_a_killed_chunk_is_recorded_once_to_its_newest_checkpoints_save(tmp_path
     started = calendar.timegm(time.strptime("2026-12-22T07:00:00Z", "%Y-%m-%dT%H:%M:%SZ"))
     torch.save({"iter": 299, "infos": {"saved_unix": started + 100.0}}, log_dir / "model_299.pt")
     _pending(log_dir, 200)
-    assert ledger.record_killed_chunk(log_dir) and not (log_dir / ledger.PENDING).exists()
+    assert chunks.record_killed_chunk(log_dir) and not (log_dir / chunks.PENDING).exists()
     [chunk] = json.loads((log_dir / "progress.json").read_text())["chunks"]
     assert (chunk["start_iteration"], chunk["iterations"], chunk["wall_time_s"]) == (200, 100, 100.0)
     assert chunk["env_steps_per_s"] == 4096 * 24 and chunk["stop_reason"].startswith("killed")
     assert ledger.reach(log_dir) == 300
     _pending(log_dir, 200)  # left behind by a kill after the record was written, or brought by a stale copy
-    assert not ledger.record_killed_chunk(log_dir) and not (log_dir / ledger.PENDING).exists()
+    assert not chunks.record_killed_chunk(log_dir) and not (log_dir / chunks.PENDING).exists()
     assert len(json.loads((log_dir / "progress.json").read_text())["chunks"]) == 1
     torch.save({"iter": 349, "infos": {}}, log_dir / "model_349.pt")  # no save time: no rate either
     _pending(log_dir, 300)
-    assert ledger.record_killed_chunk(log_dir)
+    assert chunks.record_killed_chunk(log_dir)
     last = json.loads((log_dir / "progress.json").read_text())["chunks"][-1]
     assert (last["iterations"], last["wall_time_s"], last["env_steps_per_s"]) == (50, None, None)
 
@@ -174,8 +174,8 @@ def test_a_killed_chunk_is_recorded_once_to_its_newest_checkpoints_save(tmp_path
 def test_tidy_leaves_a_folder_alone_while_a_chunk_trains_there(tmp_path: Path) -> None:
     log_dir = _run(tmp_path, "adversary/full/seed1", 0, 200, (175, 199))
     _pending(log_dir, 200)
-    with ledger._only_writer(log_dir):  # a chunk training here
-        assert not ledger.tidy_run(log_dir)
-        assert ledger.tidy(tmp_path / "results/campaign") == []
+    with chunks._only_writer(log_dir):  # a chunk training here
+        assert not chunks.tidy_run(log_dir)
+        assert chunks.tidy(tmp_path / "results/campaign") == []
     assert sorted(f.name for f in log_dir.glob("model_*")) == ["model_175.pt", "model_199.pt"]
-    assert (log_dir / ledger.PENDING).exists()
+    assert (log_dir / chunks.PENDING).exists()

@@ -26,7 +26,7 @@ from typing import Literal
 
 from ..errors import UserError
 from ..simulation.config import REWARD_SETS
-from . import ledger, parking
+from . import chunks, ledger, parking
 
 Stage = Literal["all", "attack", "finetune"]
 VICTIM_SEED = 1
@@ -363,10 +363,10 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
             stage_flags = _with_time_limit(flags, left)
         args = stage_args(table, name, s, root, stage_flags, rewards)
         print("$ python scripts/train.py " + shlex.join(args))
-        if ledger.would_train(args):  # what it trains on back in the tree, where it was parked
+        if chunks.would_train(args):  # what it trains on back in the tree, where it was parked
             for restored in parking.restore(root, stage_reads(table, name, s, root, seed, flags)):
                 print(f"unparked {restored} (staged: commit it with this row's results)")
-        summaries.append(ledger.train_stage(args))
+        summaries.append(chunks.train_stage(args))
         if s == "attack" and "finetune" in stages and not ledger.finished(adversary_dir(root, r.adversary, seed)):
             print(f"{table} {name}: adversary '{r.adversary}' not finished yet; its finetune waits for the next call")
             break

@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path, PurePosixPath
 
 from ..errors import UserError
-from . import ledger
+from . import chunks, ledger
 
 
 def newer(there: Path, here: Path) -> bool:
@@ -42,7 +42,7 @@ def catch_up(kept: Path, tree: Path = Path(".")) -> list[str]:
         mine.mkdir(parents=True, exist_ok=True)
         newest = ledger.newest_checkpoint(run)
         stale = [*ledger.model_files(mine)] if newest is not None else []  # none there: the tree's stay
-        for old in [*stale, mine / ledger.PENDING]:
+        for old in [*stale, mine / chunks.PENDING]:
             old.unlink(missing_ok=True)  # a start the return records, or does not have
         for f in run.iterdir():
             if f.is_file() and f.name != ".lock" and (not f.name.startswith("model_") or f == newest):
