@@ -196,22 +196,30 @@ PY
     if [ ${#eval_policies[@]} -eq 0 ]; then  # EVAL_SET's policies, trained so far, as name and checkpoint lines
       mapfile -t eval_policies < <(python3 - "${EVAL_SET:-stage1}" "$ROOT" results/campaign* <<'PY'
 import os, sys
-from warpadv.campaign.experiments import stage1_policies, table5_policies
+from warpadv.campaign.evaluation import stage1_policies, table5_evaluation
 eval_set, root, roots = sys.argv[1], sys.argv[2], sys.argv[3:]
-# table5: ROOT's Baseline and finetunes, then Ours' adversary; stage1: every root's Stage I of seed 1, the shipped walker
-policies = table5_policies(root) if eval_set == "table5" else stage1_policies(roots)
-if not policies:
-    print(f"eval: no {eval_set} policy trained yet under {root if eval_set == 'table5' else ' '.join(roots)}", file=sys.stderr)
-if any(p["row"] == "adversary" and p["parked"] for p in policies) and not os.environ.get("ADVERSARY"):
-    print(f"eval: Ours' adversary is parked: unpark it (python scripts/paper.py unpark --root {root} --keep table5:ours) "
-          "before the call, or set ADVERSARY; nothing evaluated", file=sys.stderr)
-    policies = []
-for p in policies:
-    if p["parked"]:  # out of the tree this call carries: `paper.py unpark` it before the call to evaluate it
-        print(f"eval: {p['label']} ({p['row']}) is parked in commit {p['parked'][:12]}: left out", file=sys.stderr)
-        continue
-    print(f"eval: {p['label']} ({p['row']}) is {'' if p['finished'] else 'not '}finished: {p['checkpoint']}", file=sys.stderr)
-    print(f"{p['row']}\n{p['checkpoint']}")
+# table5: ROOT's Baseline and finetunes trained so far, then Ours' adversary; stage1: every root's Stage I of seed 1,
+# then the shipped walker
+if eval_set == "table5":
+    policies, adversary, left_out = table5_evaluation(root, unfinished=True)
+    for line in left_out:
+        print(f"eval: {line}", file=sys.stderr)
+    if adversary is None and not os.environ.get("ADVERSARY"):
+        print("eval: nothing evaluated (or set ADVERSARY)", file=sys.stderr)
+        policies = {}
+    elif not policies:
+        print(f"eval: no table5 policy trained yet under {root}", file=sys.stderr)
+    for row, checkpoint in policies.items():
+        print(f"eval: {row}: {checkpoint}", file=sys.stderr)
+        print(f"{row}\n{checkpoint}")
+    if policies and adversary is not None:
+        print(f"adversary\n{adversary}")
+else:
+    for p in stage1_policies(roots):
+        if p["parked"]:  # out of the tree this call carries: `paper.py unpark` it before the call to evaluate it
+            print(f"eval: {p['label']} ({p['row']}) is parked in commit {p['parked'][:12]}: left out", file=sys.stderr)
+            continue
+        print(f"{p['row']}\n{p['checkpoint']}")
 if eval_set == "stage1":
     print("shipped_tuned\nassets/policies/locomotion.pt")
 PY

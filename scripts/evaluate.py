@@ -20,7 +20,8 @@ from warpadv.attacks.spaces import AttackCfg
 from warpadv.errors import run_cli
 from warpadv.evaluation import metrics
 from warpadv.evaluation.attack_transfer import attack_transfer
-from warpadv.evaluation.report import Budget, report as write_report
+from warpadv.evaluation.budget import Budget
+from warpadv.evaluation.report import report as write_report
 from warpadv.evaluation.sim2sim import SimTerrain, sim_to_sim
 from warpadv.learning.train import resolve_device
 from warpadv.policies.export import export_policy
@@ -107,10 +108,12 @@ def export(victim: str | None = None, out: str = "eval/export") -> str:
 
 
 def report(policies: dict[str, str], adversary: str | None = None, out: str = "eval/report", tiny: bool = False,
-           device: Device = None, budget: Budget = Budget(), victim_spec: str = "warpadv") -> str:
+           device: Device = None, budget: Budget = Budget(), victim_spec: str = "warpadv", resume: bool = False) -> str:
     """All metrics for each named victim file (--policies baseline a.pt ours b.pt); writes JSON, PNGs, report.md.
-    --budget.* sizes the runs (--tiny overrides it with smoke-test sizes)."""
-    write_report(policies, out, adversary, tiny, resolve_device(device), None if tiny else budget, victim_spec)
+    --budget.* sizes the runs (--tiny overrides it with smoke-test sizes). --resume keeps what out/results.json
+    holds of each unchanged file under the same settings, and runs the rest."""
+    write_report(policies, out, adversary, tiny, resolve_device(device), None if tiny else budget, victim_spec,
+                 resume)
     return str(Path(out) / "report.md")
 
 

@@ -11,6 +11,8 @@
     python scripts/paper.py park --keep ROW|FOLDER... [--root DIR]   # finished checkpoints out of the carried tree
     python scripts/paper.py unpark [--keep ROW|FOLDER...] [--root DIR]   # back from git history (all without --keep)
     python scripts/paper.py unpack CALL_DIR     # a device call's return (gpu_session.sh pack) into this tree
+    python scripts/paper.py evaluate --out DIR [--root DIR] [--device cpu] [--unfinished] [--no-resume] [--budget.*]
+                                     # Table V's report at 240 agents, resumed where --out holds results
     python scripts/paper.py kernel-cache [--out .warpcache.tgz]   # a GPU's kernel cache, compiled on this CPU
 
 table5 rows: baseline (Stage I), shi, no_privileged, no_rnd, no_stochastic, ours. table4 rows
@@ -36,12 +38,14 @@ from typing import Annotated
 
 import tyro
 
-from warpadv.campaign import chunks, experiments, ledger, parking, returns
+from warpadv.campaign import chunks, evaluation, experiments, ledger, parking, returns
 from warpadv.errors import UserError, run_cli
+from warpadv.evaluation.budget import Budget
 
 USAGE = ("usage: paper.py {table5,table4,memory} ROW [--stage all|attack|finetune] [--root DIR] "
          "[--reward-weights paper|tuned] [flags] | paper.py fig2 ... | paper.py status | paper.py results | "
-         "paper.py victim ... | paper.py park|unpark --keep ... | paper.py unpack CALL_DIR | paper.py kernel-cache")
+         "paper.py victim ... | paper.py park|unpark --keep ... | paper.py unpack CALL_DIR | "
+         "paper.py evaluate --out DIR | paper.py kernel-cache")
 
 
 def fig2(log_dirs: Annotated[tuple[str, ...], tyro.conf.Positional] = (), root: str = "logs/paper",
@@ -106,6 +110,26 @@ def unpark(keep: tuple[str, ...] = (), root: str = "logs/paper") -> None:
     _travel_line(root)
 
 
+def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Budget = Budget(),
+             unfinished: bool = False, resume: bool = True) -> None:
+    """Table V's report (`evaluate.py report`, the paper's 240 agents by default): the root's Baseline and each
+    finished finetune, in the paper's order, against Ours' adversary, into --out. It resumes by default: each
+    policy's metrics already in --out/results.json for the same file and settings are kept (--no-resume: afresh)."""
+    from warpadv.evaluation.report import report as write_report  # here: torch and warp load for this command only
+    from warpadv.learning.train import resolve_device
+
+    policies, adversary, left_out = evaluation.table5_evaluation(_campaign_root(root), unfinished)
+    if adversary is None:
+        raise UserError(f"{left_out[0]}; nothing was evaluated")
+    for line in left_out:
+        print(f"left out: {line}")
+    if not policies:
+        raise UserError(f"no Table V policy under {root} is finished yet: train one, or pass --unfinished")
+    print(f"evaluating {', '.join(policies)} against {adversary} on {device}, into {out}")
+    write_report(policies, out, adversary, device=resolve_device(device), budget=budget, resume=resume)
+    print(f"wrote {Path(out) / 'report.md'}")
+
+
 def unpack(call_dir: Annotated[str, tyro.conf.Positional]) -> None:
     """Unpack a device call's return (the folder its files came back to: gpu_session.sh pack's campaign.tar.part*,
     warpcache.tgz.part*) into this tree: each stage folder that trained further there, new console logs, the
@@ -155,7 +179,8 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 0
     commands = {"fig2": fig2, "status": status, "results": results, "tidy": tidy, "victim": victim, "park": park,
-                "unpark": unpark, "unpack": unpack, "kernel-cache": kernel_cache}
+                "unpark": unpark, "unpack": unpack, "evaluate": evaluate,
+                "kernel-cache": kernel_cache}
     if argv[:1] and argv[0] in commands:
         return run_cli(lambda: tyro.cli(commands[argv[0]], args=argv[1:]))
     if len(argv) < 2 or argv[1].startswith("-"):

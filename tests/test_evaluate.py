@@ -394,5 +394,42 @@ def test_report_checks_every_file_first_and_saves_each_finished_policy(victim, t
     monkeypatch.setattr(report_module, "tracking_error", cut_off_at_the_second)
     with pytest.raises(KeyboardInterrupt):
         report({"first": victim, "second": victim}, tmp_path, tiny=True)
-    saved = json.loads((tmp_path / "results.json").read_text())
-    assert list(saved["results"]) == ["first"] and not saved["complete"]
+    saved = json.loads((tmp_path / "results.json").read_text())  # after each metric: the second's before tracking
+    assert list(saved["results"]["second"]) == ["attack_clean", "min_push", "random_push"] and not saved["complete"]
+    assert list(saved["results"]["first"]) == list(report({"first": victim}, tmp_path / "whole", tiny=True)["first"])
+
+
+def test_a_resumed_report_runs_only_what_its_results_lack(victim, tmp_path, monkeypatch, capsys):
+    """--resume keeps the metrics results.json holds of each unchanged file and runs the rest: a cut-off report
+    goes on, a changed file is evaluated again, and other settings are refused in one line before anything runs."""
+    tracked = []
+
+    def cut_off_once(*args, **kwargs):
+        tracked.append(Path(args[0]).name)
+        if len(tracked) == 2:
+            raise KeyboardInterrupt
+        return ev.tracking_error(*args, **kwargs)
+
+    monkeypatch.setattr(report_module, "tracking_error", cut_off_once)
+    second = tmp_path / "second.pt"
+    second.write_bytes(Path(victim).read_bytes())
+    policies, out = {"first": victim, "second": second}, tmp_path / "report"
+    with pytest.raises(KeyboardInterrupt):
+        report(policies, out, tiny=True)
+    cut = json.loads((out / "results.json").read_text())["results"]
+    capsys.readouterr()
+    results = report(policies, out, tiny=True, resume=True)
+    said = capsys.readouterr().out
+    assert tracked == [Path(victim).name, "second.pt", "second.pt"]  # only the cut-off metric ran again
+    assert results["first"] == cut["first"] and results["second"]["min_push"] == cut["second"]["min_push"]
+    assert "[second] min_push: kept from" in said and "[second] tracking: kept" not in said
+    assert json.loads((out / "results.json").read_text())["complete"]
+    data = torch.load(second, map_location="cpu", weights_only=False)
+    weights = data["actor_state_dict"]
+    weights[next(k for k, w in weights.items() if w.is_floating_point())] += 0.01  # a run that trained on since
+    torch.save(data, second)
+    report(policies, out, tiny=True, resume=True)
+    assert tracked[3:] == ["second.pt"]
+    with pytest.raises(UserError, match=r"other settings \(budget\).*nothing was run"):
+        report(policies, out, budget=replace(TINY, num_envs=3), resume=True)
+    assert len(tracked) == 4

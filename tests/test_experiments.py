@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -12,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from warpadv.campaign import chunks, experiments, ledger
+from warpadv.campaign import chunks, evaluation, experiments, ledger
 from warpadv.errors import UserError
 from warpadv.simulation.terrain import TERRAIN_TYPES
 
@@ -411,21 +412,46 @@ def test_runs_that_trained_at_once_give_their_aggregate_rate() -> None:
 def test_table5_policies_are_the_baseline_and_each_rows_finetune_in_the_papers_order(root: Path, table5: dict,
                                                                                      tmp_path: Path) -> None:
     """What `gpu_session.sh eval` with EVAL_SET=table5 evaluates: the six policies, then Ours' adversary."""
-    found = experiments.table5_policies(root)
+    found = evaluation.table5_policies(root)
     assert [p["row"] for p in found] == [*experiments.TABLES["table5"], "adversary"]
     assert all(p["finished"] and p["checkpoint"].is_file() for p in found)
     assert found[0]["checkpoint"].parent == experiments.stage1_dir(root)
     assert found[-1]["checkpoint"].parent == experiments.adversary_dir(root, "full")
     assert found[-2]["checkpoint"] == Path(table5["ours"][-1]["checkpoint"])
-    assert experiments.table5_policies(tmp_path) == []  # nothing trained: nothing to evaluate
+    assert evaluation.table5_policies(tmp_path) == []  # nothing trained: nothing to evaluate
+
+
+def test_table5_evaluation_takes_the_finished_policies_and_says_what_it_left_out(root: Path, table5: dict,
+                                                                               tmp_path: Path) -> None:
+    """What `paper.py evaluate` reports: the finished policies in the paper's order against Ours' adversary, an
+    unfinished finetune only with --unfinished, and without Ours' adversary nothing, in one line that says why."""
+    camp = tmp_path / "camp"
+    shutil.copytree(root, camp)
+    policies, adversary, left_out = evaluation.table5_evaluation(camp)
+    assert list(policies) == list(experiments.TABLES["table5"]) and left_out == []
+    assert adversary.parent == experiments.adversary_dir(camp, "full")
+    shi = camp / Path(table5["shi"][-1]["checkpoint"]).parent.relative_to(root)
+    progress = json.loads((shi / "progress.json").read_text())
+    (shi / "progress.json").write_text(json.dumps({**progress, "finished": False}))
+    policies, _, left_out = evaluation.table5_evaluation(camp)
+    assert "shi" not in policies and left_out == [
+        f"shi is not finished ({ledger.newest_checkpoint(shi).name}): pass --unfinished to evaluate it"]
+    assert list(evaluation.table5_evaluation(camp, unfinished=True)[0]) == list(experiments.TABLES["table5"])
+    (tmp_path / "none").mkdir()
+    result = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "evaluate", "--root",
+                             str(tmp_path / "none"), "--out", str(tmp_path / "report")], capture_output=True, text=True)
+    assert result.returncode != 0 and result.stderr.strip().splitlines()[-1].endswith(
+        "Ours' adversary is not trained under " f"{tmp_path / 'none'}: train it first (`paper.py table5 ours`); "
+        "nothing was evaluated")
+    assert not (tmp_path / "report").exists()
 
 
 def test_stage1_policies_are_each_roots_stage1_of_the_victim_seed(root: Path, tmp_path: Path) -> None:
     """What `gpu_session.sh eval` compares by default: one Stage I per root that has one, named by its root."""
-    found = experiments.stage1_policies([root, tmp_path])
+    found = evaluation.stage1_policies([root, tmp_path])
     assert [p["row"] for p in found] == [f"{root.name}_stage1"]
     assert found[0]["checkpoint"].parent == experiments.stage1_dir(root) and found[0]["checkpoint"].is_file()
-    assert experiments.stage1_policies([root], seed=2) == []  # no Stage I of that seed
+    assert evaluation.stage1_policies([root], seed=2) == []  # no Stage I of that seed
 
 
 def test_still_to_run_lists_each_tables_unfinished_stages_once(root: Path, table5: dict, tmp_path: Path) -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from warpadv.campaign import chunks, experiments, ledger, parking
+from warpadv.campaign import chunks, evaluation, experiments, ledger, parking
 from warpadv.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +70,7 @@ def test_park_keeps_what_the_rows_train_on_and_unpark_brings_back_the_same_bytes
     assert entries["adversary/full"]["checkpoint"] == "adversary/full/seed1/model_3.pt"
     table = ledger.status_table(list(entries.values()))
     assert f"adversary/full/seed1/model_3.pt (parked: commit {head[:12]})" in table
-    assert [(p["row"], p["parked"]) for p in experiments.table5_policies(campaign)] == [
+    assert [(p["row"], p["parked"]) for p in evaluation.table5_policies(campaign)] == [
         ("baseline", None), ("ours", head), ("adversary", head)]  # gpu_session.sh's eval leaves the parked ones out
 
     assert parking.unpark(campaign, [campaign / "finetune"]) == ["finetune/ours/seed1/model_3.pt"]

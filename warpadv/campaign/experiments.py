@@ -422,30 +422,6 @@ def seeds(stage_dir: Path) -> list[int]:
     return sorted(int(d.name[4:]) for d in stage_dir.glob("seed*") if d.name[4:].isdigit())
 
 
-def table5_policies(root: str | Path, seed: int = VICTIM_SEED) -> list[dict]:
-    """Table V's policies trained so far under root, in the paper's order: Baseline (Stage I) and each row's
-    finetune, as {"row", "label", "checkpoint" (its newest), "finished"}; with the adversary of Ours (the
-    attacks Table V's policies face) as {"row": "adversary", ...} last, where it exists. A parked one's "parked" is
-    the commit that holds it (None where it is in the tree)."""
-    runs = {(e["run"], e["seed"]): e for e in ledger.ledger(root)}
-    wanted = [(name, r.label, "stage1" if r.adversary is None else f"finetune/{name}")
-              for name, r in TABLES["table5"].items()]
-    wanted.append(("adversary", "Ours' adversary", f"adversary/{TABLES['table5']['ours'].adversary}"))
-    return [{"row": name, "label": label, "checkpoint": Path(root) / e["checkpoint"], "finished": e["finished"],
-             "parked": e["parked"]} for name, label, run in wanted if (e := runs.get((run, seed))) and e["checkpoint"]]
-
-
-def stage1_policies(roots: Sequence[str | Path], seed: int = VICTIM_SEED) -> list[dict]:
-    """Each root's Stage I of seed (its ledger's newest checkpoint), as table5_policies gives them, named
-    <root>_stage1: what `gpu_session.sh eval` compares by default, beside the shipped walker."""
-    found = []
-    for root in map(Path, roots):
-        found += [{"row": f"{root.name}_stage1", "label": f"{root.name}'s Stage I",
-                   "checkpoint": root / e["checkpoint"], "finished": e["finished"], "parked": e["parked"]}
-                  for e in ledger.ledger(root) if e["run"] == "stage1" and e["seed"] == seed and e["checkpoint"]]
-    return found
-
-
 def fig2_dirs(root: str | Path, table: str = "table4") -> tuple[list[Path], list[str]]:
     """Log dirs and labels of the rows of FIGURE_ROWS[table] (Fig. 2's by default) that exist under root."""
     if table not in FIGURE_ROWS:

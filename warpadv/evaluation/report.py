@@ -3,10 +3,11 @@ each victim, beside the paper's numbers (out/results.json, report.md and two plo
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from functools import partial
 from pathlib import Path
 
@@ -20,48 +21,10 @@ from ..policies.export import export_policy
 from ..policies.victim import VictimFile, check_victim
 from ..policies.victim_spec import resolve_spec
 from .attack_transfer import attack_transfer
+from .budget import TINY, Budget
 from .metrics import Spec, attack_success, min_push_velocity, random_push_velocity, stairs, tracking_error
 from .sim2sim import SIM_TERRAINS, sim_to_sim
 
-
-@dataclass
-class Budget:
-    """Sizes of the report's runs."""
-
-    num_envs: int = 240
-    attack_steps: int = 3000
-    episode_s: float = 20.0
-    tracking_steps: int = 1000
-    push_increment: float = 0.1
-    push_interval_s: float = 3.0
-    push_max: float = 5.0
-    random_push_range: float = 1.0
-    """Min push's other reading (IsaacLab's random push, per axis U(-v, v)): its v [m/s], which the paper leaves
-    open."""
-    random_pushes: int = 20
-    """Random pushes per robot, push_interval_s apart; 0 leaves that reading out."""
-    stairs_time_s: float = 20.0
-    sim2sim_trials: int = 15
-    """Plain-MuJoCo trials per terrain; 0 leaves sim-to-sim and attack transfer out (they run on the CPU, so a
-    GPU call skips them and the CPU runs them apart)."""
-    sim2sim_s: float = 20.0
-
-    def check(self) -> None:
-        """One line on the first size that no metric could run with, before any env is built."""
-        if self.num_envs < 1 or self.sim2sim_trials < 0:
-            raise UserError(f"report budget num_envs={self.num_envs}, sim2sim_trials={self.sim2sim_trials}: give "
-                            "--budget.num-envs 1 or more and --budget.sim2sim-trials 0 or more (0 skips sim-to-sim)")
-        if self.push_increment <= 0 or self.push_max < self.push_increment:
-            raise UserError(f"report budget push_increment={self.push_increment}, push_max={self.push_max}: give a "
-                            "positive --budget.push-increment and a --budget.push-max at least as large")
-        if self.random_pushes < 0 or (self.random_pushes and self.random_push_range <= 0):
-            raise UserError(f"report budget random_pushes={self.random_pushes}, random_push_range="
-                            f"{self.random_push_range}: give --budget.random-pushes 0 or more (0 skips the random "
-                            "reading) and a positive --budget.random-push-range")
-
-
-TINY = Budget(num_envs=2, attack_steps=10, episode_s=0.1, tracking_steps=10, push_increment=1.0,
-              push_interval_s=0.1, push_max=1.0, random_pushes=1, stairs_time_s=0.2, sim2sim_trials=2, sim2sim_s=0.2)
 
 # The paper's numbers by ROWS key: Table V (its six policies), Sec. IV-D's sim-to-sim falls, and Table IV,
 # whose rows are the Stage I victim under force-only adversaries trained without one privileged block.
@@ -250,25 +213,60 @@ def _sim_runs(name: str, path: str | Path, victim: VictimFile, adversary: str | 
     return runs
 
 
+def _digest(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def _kept(out: Path, settings: dict, digests: dict[str, str]) -> dict[str, dict]:
+    """The metrics out/results.json holds of each policy whose file is the same (by content): what a resumed report
+    need not run again. Refuses, in one line, a results.json of other settings (budget, device, adversary, spec)."""
+    path = out / "results.json"
+    if not path.is_file():
+        return {}
+    saved = json.loads(path.read_text())
+    if saved.get("settings") != settings:
+        differ = sorted(k for k in settings if (saved.get("settings") or {}).get(k) != settings[k])
+        raise UserError(f"{path} was written with other settings ({', '.join(differ) or 'none recorded'}): give "
+                        "another --out, or the same settings, to resume it; nothing was run")
+    return {name: metrics for name, metrics in saved["results"].items()
+            if name in digests and saved["digests"].get(name) == digests[name]}
+
+
 def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Path | None = None,
            tiny: bool = False, device: str = "cpu", budget: Budget | None = None,
-           victim_spec: Spec = "warpadv") -> dict:
+           victim_spec: Spec = "warpadv", resume: bool = False) -> dict:
     """Run every metric for each named victim file (read through `victim_spec`; sim-to-sim runs an rsl-rl
     checkpoint's TorchScript export, an exported file as it is; stairs only with a height scan; with an adversary,
     its attack transfer to plain MuJoCo too), printing a line per metric as it finishes and rewriting
-    out/results.json after each policy (so a cut-off run keeps what it finished); then write out/tracking.png,
-    out/summary.png and out/report.md (the paper's numbers beside ours, and any attack transfer's section)."""
+    out/results.json after each metric (so a cut-off run keeps what it finished); then write out/tracking.png,
+    out/summary.png and out/report.md (the paper's numbers beside ours, and any attack transfer's section).
+    `resume` takes from out/results.json the metrics it holds of each policy whose file is unchanged, and runs
+    the rest: a report of several CPU-hours goes on over several calls."""
     b = budget or (TINY if tiny else Budget())
     b.check()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     # every file checked before the first env is built: a bad last one would otherwise fail after the others ran
     victims = {name: check_victim(path, victim_spec) for name, path in policies.items()}
     if adversary is not None:  # there, an rsl-rl checkpoint, of the widths each victim's attack needs
         data = load_checkpoint(adversary, "--adversary")
         for checked in victims.values():
             fitted_adversary(adversary, checked, data)
-    results = {}
+    settings = {"budget": asdict(b), "device": device, "victim_spec": resolve_spec(victim_spec).name,
+                "adversary": _digest(adversary) if adversary is not None else None}
+    digests = {name: _digest(path) for name, path in policies.items()}
+    kept = _kept(out, settings, digests) if resume else {}
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, dict] = {}
+
+    def save() -> None:
+        complete = len(results) == len(policies) and all(len(r) == len(metrics) for r, metrics in
+                                                         zip(results.values(), planned.values()))
+        (out / "results.json").write_text(json.dumps({
+            "budget": asdict(b), "tiny": b == TINY, "device": device, "settings": settings, "digests": digests,
+            "policies": {n: str(p) for n, p in policies.items()}, "results": results, "complete": complete},
+            indent=2))
+
+    planned: dict[str, dict] = {}
     for name, path in policies.items():
         victim = victims[name]
         attack = partial(attack_success, path, num_envs=b.num_envs, steps=b.attack_steps, device=device,
@@ -289,11 +287,14 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
         }
         if adversary is not None:
             runs["attack"] = ("attack", partial(attack, adversary))
-        results[name] = {metric: _timed(name, metric, kind, run) for metric, (kind, run) in runs.items()}
-        (out / "results.json").write_text(json.dumps({"budget": asdict(b), "tiny": b == TINY, "device": device,
-                                                      "policies": {n: str(p) for n, p in policies.items()},
-                                                      "results": results,
-                                                      "complete": len(results) == len(policies)}, indent=2))
+        planned[name], results[name] = runs, {}
+        for metric, (kind, run) in runs.items():
+            if metric in kept.get(name, {}):
+                results[name][metric] = kept[name][metric]
+                print(f"[{name}] {metric}: kept from {out / 'results.json'} (the same file and settings)", flush=True)
+            else:
+                results[name][metric] = _timed(name, metric, kind, run)
+            save()
     _plots(results, out)
     ratios = push_ratios(results)
     ours = {name: {**_summary_row(r), "min_push_ratio": ratios[name]} for name, r in results.items()}

@@ -1,0 +1,60 @@
+"""What a campaign's reports evaluate: Table V's policies trained so far under a root (Baseline and each row's
+finetune, in the paper's order) with Ours' adversary they face, and each root's Stage I. `paper.py evaluate` and
+`gpu_session.sh eval` take their policies from here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from . import ledger
+from .experiments import TABLES, VICTIM_SEED
+
+
+def table5_policies(root: str | Path, seed: int = VICTIM_SEED) -> list[dict]:
+    """Table V's policies trained so far under root, in the paper's order: Baseline (Stage I) and each row's
+    finetune, as {"row", "label", "checkpoint" (its newest), "finished"}; with the adversary of Ours (the
+    attacks Table V's policies face) as {"row": "adversary", ...} last, where it exists. A parked one's "parked" is
+    the commit that holds it (None where it is in the tree)."""
+    runs = {(e["run"], e["seed"]): e for e in ledger.ledger(root)}
+    wanted = [(name, r.label, "stage1" if r.adversary is None else f"finetune/{name}")
+              for name, r in TABLES["table5"].items()]
+    wanted.append(("adversary", "Ours' adversary", f"adversary/{TABLES['table5']['ours'].adversary}"))
+    return [{"row": name, "label": label, "checkpoint": Path(root) / e["checkpoint"], "finished": e["finished"],
+             "parked": e["parked"]} for name, label, run in wanted if (e := runs.get((run, seed))) and e["checkpoint"]]
+
+
+def table5_evaluation(root: str | Path, unfinished: bool = False) -> tuple[dict[str, Path], Path | None, list[str]]:
+    """What Table V's report evaluates under root: {row: checkpoint} of its policies in the paper's order (the
+    finished ones, or every one trained so far with `unfinished`), Ours' adversary they face (None where it is
+    untrained or parked) and a line for each of them left out, saying what to do."""
+    found, left_out = table5_policies(root), []
+    adversary = next((p for p in found if p["row"] == "adversary"), None)
+    if adversary is None:
+        left_out.append(f"Ours' adversary is not trained under {root}: train it first (`paper.py table5 ours`)")
+    elif adversary["parked"]:
+        left_out.append(f"Ours' adversary is parked in commit {adversary['parked'][:12]}: run `python scripts/paper.py "
+                        f"unpark --root {root} --keep table5:ours` first")
+    policies = {}
+    for p in found:
+        if p["row"] == "adversary":
+            continue
+        if p["parked"]:
+            left_out.append(f"{p['row']} is parked in commit {p['parked'][:12]}: `paper.py unpark` it to evaluate it")
+        elif not (p["finished"] or unfinished):
+            left_out.append(f"{p['row']} is not finished ({p['checkpoint'].name}): pass --unfinished to evaluate it")
+        else:
+            policies[p["row"]] = p["checkpoint"]
+    return policies, adversary["checkpoint"] if adversary and not adversary["parked"] else None, left_out
+
+
+def stage1_policies(roots: Sequence[str | Path], seed: int = VICTIM_SEED) -> list[dict]:
+    """Each root's Stage I of seed (its ledger's newest checkpoint), as table5_policies gives them, named
+    <root>_stage1: what `gpu_session.sh eval` compares by default, beside the shipped walker."""
+    found = []
+    for root in map(Path, roots):
+        found += [{"row": f"{root.name}_stage1", "label": f"{root.name}'s Stage I",
+                   "checkpoint": root / e["checkpoint"], "finished": e["finished"], "parked": e["parked"]}
+                  for e in ledger.ledger(root) if e["run"] == "stage1" and e["seed"] == seed and e["checkpoint"]]
+    return found

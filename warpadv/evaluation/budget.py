@@ -1,0 +1,48 @@
+"""The sizes of an evaluation report's runs (`evaluate.py report --budget.*`): plain data, checked up front, so
+that a command can take them as flags without loading the simulator."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..errors import UserError
+
+
+@dataclass
+class Budget:
+    """Sizes of the report's runs."""
+
+    num_envs: int = 240
+    attack_steps: int = 3000
+    episode_s: float = 20.0
+    tracking_steps: int = 1000
+    push_increment: float = 0.1
+    push_interval_s: float = 3.0
+    push_max: float = 5.0
+    random_push_range: float = 1.0
+    """Min push's other reading (IsaacLab's random push, per axis U(-v, v)): its v [m/s], which the paper leaves
+    open."""
+    random_pushes: int = 20
+    """Random pushes per robot, push_interval_s apart; 0 leaves that reading out."""
+    stairs_time_s: float = 20.0
+    sim2sim_trials: int = 15
+    """Plain-MuJoCo trials per terrain; 0 leaves sim-to-sim and attack transfer out (they run on the CPU, so a
+    GPU call skips them and the CPU runs them apart)."""
+    sim2sim_s: float = 20.0
+
+    def check(self) -> None:
+        """One line on the first size that no metric could run with, before any env is built."""
+        if self.num_envs < 1 or self.sim2sim_trials < 0:
+            raise UserError(f"report budget num_envs={self.num_envs}, sim2sim_trials={self.sim2sim_trials}: give "
+                            "--budget.num-envs 1 or more and --budget.sim2sim-trials 0 or more (0 skips sim-to-sim)")
+        if self.push_increment <= 0 or self.push_max < self.push_increment:
+            raise UserError(f"report budget push_increment={self.push_increment}, push_max={self.push_max}: give a "
+                            "positive --budget.push-increment and a --budget.push-max at least as large")
+        if self.random_pushes < 0 or (self.random_pushes and self.random_push_range <= 0):
+            raise UserError(f"report budget random_pushes={self.random_pushes}, random_push_range="
+                            f"{self.random_push_range}: give --budget.random-pushes 0 or more (0 skips the random "
+                            "reading) and a positive --budget.random-push-range")
+
+
+TINY = Budget(num_envs=2, attack_steps=10, episode_s=0.1, tracking_steps=10, push_increment=1.0,
+              push_interval_s=0.1, push_max=1.0, random_pushes=1, stairs_time_s=0.2, sim2sim_trials=2, sim2sim_s=0.2)
