@@ -365,7 +365,7 @@ def test_a_report_without_sim_to_sim_leaves_its_rows_out(victim, tmp_path):
     with pytest.raises(UserError, match="--budget.sim2sim-trials 0 or more"):
         report({"tiny_victim": victim}, tmp_path, budget=replace(TINY, sim2sim_trials=-1))
     refusals = (({"random_pushes": -1}, "--budget.random-pushes 0 or more"),
-                ({"random_push_range": 0.0}, "--budget.random-pushes 0 or more"),
+                ({"random_push_range": 0.0}, "positive --budget.random-push-range"),
                 ({"push_increment": 0.0}, "positive --budget.push-increment"),
                 ({"push_max": 0.5}, "--budget.push-max at least as large"))  # TINY's increment is 1.0
     for bad, says in refusals:  # refused before any env is built

@@ -8,6 +8,21 @@ from dataclasses import dataclass
 from ..errors import UserError
 
 
+def check_push_ramp(increment: float, largest: float, flags: tuple[str, str] = ("--increment", "--max-speed")) -> None:
+    """Min push's ramp (pushes `increment` apart up to `largest`), in one line that names the flags to fix."""
+    if increment <= 0 or largest < increment:
+        raise UserError(f"the push increment must be positive and at most the largest push, got {flags[0]} "
+                        f"{increment} and {flags[1]} {largest}: give a positive {flags[0]} and a {flags[1]} at least "
+                        "as large")
+
+
+def check_random_push(push_range: float, pushes: int, flags: tuple[str, str] = ("--push-range", "--pushes")) -> None:
+    """The random push's reading (per axis U(-push_range, push_range), `pushes` of them), likewise."""
+    if push_range <= 0 or pushes < 1:
+        raise UserError(f"the random push needs a positive range and at least one push, got {flags[0]} {push_range} "
+                        f"and {flags[1]} {pushes}: give a positive {flags[0]} and {flags[1]} 1 or more")
+
+
 @dataclass
 class Budget:
     """Sizes of the report's runs."""
@@ -35,14 +50,13 @@ class Budget:
         if self.num_envs < 1 or self.sim2sim_trials < 0:
             raise UserError(f"report budget num_envs={self.num_envs}, sim2sim_trials={self.sim2sim_trials}: give "
                             "--budget.num-envs 1 or more and --budget.sim2sim-trials 0 or more (0 skips sim-to-sim)")
-        if self.push_increment <= 0 or self.push_max < self.push_increment:
-            raise UserError(f"report budget push_increment={self.push_increment}, push_max={self.push_max}: give a "
-                            "positive --budget.push-increment and a --budget.push-max at least as large")
-        if self.random_pushes < 0 or (self.random_pushes and self.random_push_range <= 0):
-            raise UserError(f"report budget random_pushes={self.random_pushes}, random_push_range="
-                            f"{self.random_push_range}: give --budget.random-pushes 0 or more (0 skips the random "
-                            "reading) and a positive --budget.random-push-range")
-
+        check_push_ramp(self.push_increment, self.push_max, ("--budget.push-increment", "--budget.push-max"))
+        if self.random_pushes < 0:
+            raise UserError(f"report budget random_pushes={self.random_pushes}: give --budget.random-pushes 0 or more "
+                            "(0 skips the random reading)")
+        if self.random_pushes:
+            check_random_push(self.random_push_range, self.random_pushes,
+                              ("--budget.random-push-range", "--budget.random-pushes"))
 
 TINY = Budget(num_envs=2, attack_steps=10, episode_s=0.1, tracking_steps=10, push_increment=1.0,
               push_interval_s=0.1, push_max=1.0, random_pushes=1, stairs_time_s=0.2, sim2sim_trials=2, sim2sim_s=0.2)

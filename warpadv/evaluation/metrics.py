@@ -30,6 +30,7 @@ from ..policies.victim_spec import VictimSpec
 from ..simulation.config import CommandCfg, EnvCfg, RandomizationCfg, TerminationCfg
 from ..simulation.env import Go2Env, hold_termination_counts
 from ..simulation.terrain import TERRAIN_TYPES, TerrainCfg
+from .budget import check_push_ramp, check_random_push
 
 Policy = Callable[[TensorDict], torch.Tensor]
 PolicyLike = Policy | str | Path
@@ -234,9 +235,7 @@ def min_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = "cp
     `min_push_velocity` averages the fallen robots only; `min_push_velocity_with_censored` adds the
     censored ones at the largest push (a lower bound for them); `censored_share` is their share of the
     robots that were pushed."""
-    if increment <= 0 or max_speed < increment:
-        raise UserError(f"the push increment must be positive and at most max_speed, got increment {increment} "
-                        f"and max_speed {max_speed}")
+    check_push_ramp(increment, max_speed)
     env, policy, gen, interval = _push_test(policy, num_envs, device, seed, victim_spec, level, randomize, interval_s)
     pushes = int(round(max_speed / increment))
     score = torch.full((num_envs,), math.nan, device=env.device)
@@ -285,9 +284,7 @@ def random_push_velocity(policy: PolicyLike, num_envs: int = 240, device: str = 
     drawn per axis of its yaw frame from U(-push_range, push_range); a robot that falls is reset and walks on. A
     robot's score is the smallest push that felled it (a fall within interval_s of it); robots that never fell
     have none. The score follows push_range, which the paper does not give (docs/deviations.md)."""
-    if push_range <= 0 or pushes < 1:
-        raise UserError(f"the random push needs a positive range and at least one push, got push_range {push_range} "
-                        f"and pushes {pushes}")
+    check_random_push(push_range, pushes)
     env, policy, gen, interval = _push_test(policy, num_envs, device, seed, victim_spec, level, randomize, interval_s)
     score = torch.full((num_envs,), math.inf, device=env.device)
     falls, unpushed = (torch.zeros(num_envs, dtype=torch.long, device=env.device) for _ in range(2))
