@@ -223,6 +223,21 @@ def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch
     assert ledger.read_curves(log_dir, "count_per_step")[0] == list(range(8))  # every chunk's curve, merged
 
 
+def test_a_resumed_chunks_first_iterations_stay_out_of_the_statistics_and_curves(tmp_path: Path) -> None:
+    """A resumed chunk starts every env afresh (no robot falls at first, then many together): its first
+    RESUME_WARMUP iterations stay out of the ledger's tail means and Fig. 2's curves; the run's first chunk stays."""
+    warmup = ledger.RESUME_WARMUP
+    (tmp_path / "progress.json").write_text(json.dumps({"first": 0, "done": 40, "finished": True, "chunks": [
+        {"start_iteration": 0}, {"start_iteration": 20}]}))
+    values = {i: 5.0 if i < 3 else 0.0 if i == 20 else 50.0 if i == 24 else 1.0 for i in range(40)}
+    rows = "".join(f"{i},{v}\n" for i, v in values.items())
+    (tmp_path / "curves.csv").write_text("iteration,count_per_step\n" + rows)
+    settled = [i for i in range(40) if not 20 <= i < 20 + warmup]
+    assert ledger.settled_curves(tmp_path, "count_per_step") == (settled, [values[i] for i in settled])
+    assert experiments.read_curve(tmp_path, experiments.FIG2_METRIC)[0] == settled
+    assert ledger.tail_mean(tmp_path, "count_per_step") == pytest.approx((3 * 5.0 + 27 * 1.0) / 30)
+
+
 def test_a_finetune_in_chunks_runs_its_length_after_the_victims_iterations(root: Path, table5: dict,
                                                                             tmp_path: Path) -> None:
     """Stage III goes on with the victim's iterations: two time-limited calls train exactly --iterations."""

@@ -377,12 +377,13 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
 
 def read_curve(log_dir: str | Path, metric: str) -> tuple[list[int], list[float]]:
     """(iterations, values) of one logged scalar: from log_dir's curves.csv where it has the scalar (a campaign
-    run's, which spans every chunk), else from the TensorBoard event files in log_dir."""
+    run's, which spans every chunk; settled, as its statistics are: `ledger.settled_curves`), else from the
+    TensorBoard event files in log_dir."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     column = {tag: c for c, tag in ledger.CURVES.items()}.get(metric)
     if column and (Path(log_dir) / "curves.csv").is_file():
-        return ledger.read_curves(Path(log_dir), column)
+        return ledger.settled_curves(Path(log_dir), column)
     acc = EventAccumulator(str(log_dir), size_guidance={"scalars": 0})
     acc.Reload()
     if metric not in acc.Tags()["scalars"]:
@@ -406,8 +407,10 @@ def plot_fig2(log_dirs: Sequence[str | Path], out: str | Path, metric: str = FIG
                         f"`python scripts/paper.py table4 ROW` (rows {', '.join(FIG2_ROWS)})")
     fig = Figure(figsize=(7, 4.5))
     ax = fig.add_subplot()
-    for i, d in enumerate(log_dirs):
-        ax.plot(*read_curve(d, metric), marker=".", label=labels[i] if labels else Path(d).name)
+    names = [Path(d).name for d in log_dirs]
+    for i, d in enumerate(log_dirs):  # runs of one name (seed1) are told apart by their folders
+        name = names[i] if names.count(names[i]) == 1 else "/".join(Path(d).parts[-2:])
+        ax.plot(*read_curve(d, metric), marker=".", label=labels[i] if labels else name)
     ax.set(xlabel="iteration", ylabel=metric)
     ax.grid(alpha=0.3)
     ax.legend()

@@ -31,7 +31,11 @@ CURVES = {
 }
 """curves.csv's columns (after `iteration`) and the logged scalar each one is read from."""
 TABLE4_TAIL = 100
-"""Table IV's value of a run: the mean count per step over its last TABLE4_TAIL logged iterations."""
+"""Table IV's value of a run: the mean count per step over its last TABLE4_TAIL settled iterations."""
+RESUME_WARMUP = 10
+"""Iterations from each resumed chunk's start that a run's statistics and curves leave out: a resumed chunk starts
+every env afresh at once, so no robot falls at first and then many fall together (Table V's adversaries on
+2026-12-22: count per step 0, then 2-9, then 15-32, against 12 and 27 when settled, for 4-5 iterations)."""
 
 
 def export_curves(log_dir: Path) -> Path:
@@ -68,6 +72,15 @@ def read_curves(log_dir: Path, column: str) -> tuple[list[int], list[float]]:
         return [], []
     with path.open() as f:
         pairs = [(int(r["iteration"]), float(r[column])) for r in csv.DictReader(f) if r.get(column)]
+    return [i for i, _ in pairs], [v for _, v in pairs]
+
+
+def settled_curves(log_dir: Path, column: str) -> tuple[list[int], list[float]]:
+    """read_curves less the RESUME_WARMUP iterations from each resumed chunk's start (progress.json's chunks)."""
+    starts = [c["start_iteration"] for c in (read_progress(log_dir) or {"chunks": []})["chunks"]]
+    first = min(starts, default=0)
+    unsettled = {i for s in starts if s > first for i in range(s, s + RESUME_WARMUP)}
+    pairs = [(i, v) for i, v in zip(*read_curves(log_dir, column)) if i not in unsettled]
     return [i for i, _ in pairs], [v for _, v in pairs]
 
 
@@ -110,7 +123,7 @@ def reach(log_dir: Path) -> int:
 
 
 def tail_mean(log_dir: Path, column: str) -> float | None:
-    values = read_curves(log_dir, column)[1][-TABLE4_TAIL:]
+    values = settled_curves(log_dir, column)[1][-TABLE4_TAIL:]
     return statistics.mean(values) if values else None
 
 
@@ -239,7 +252,7 @@ def write_ledger(root: str | Path, entries: list[dict]) -> Path:
     return path
 
 
-# ---------------------------------------------------------------- chunked stage runs
+# ---------------------------------------------------------------- a stage folder's progress record
 def read_progress(log_dir: Path) -> dict | None:
     """What the chunks of a stage have done so far: {"args", "target", "first" (the first iteration the stage
     trains: 0, or after its --resume or, for a finetune, its victim), "done", "finished", "chunks"} (None: never
