@@ -36,8 +36,9 @@
 #   factors  the solver variants of warpadv/evaluation/bench.py FACTORS, with the shipped walker
 #   eval     evaluate.py report at the paper's 240 agents on the GPU, sim-to-sim left to the CPU (--budget.sim2sim-trials
 #            0): EVAL_POLICIES="name ckpt ..." (default: each campaign root's newest Stage I checkpoint of seed 1 and the
-#            shipped walker; EVAL_SET=table5: ROOT's Table V rows trained so far, against ROOT's Ours adversary) against
-#            ADVERSARY (default: the shipped one), EVAL_FLAGS to the report; returns report.tgz
+#            shipped walker; EVAL_SET=table5: ROOT's Table V rows trained so far, finished or not, against ROOT's Ours
+#            adversary, or nothing where it is untrained or parked) against ADVERSARY (default: the shipped one; it
+#            overrides Ours'), EVAL_FLAGS to the report; returns report.tgz (`paper.py evaluate`: the cpu's, resumable)
 #   cache    Warp's kernel cache into $OUT, and how many of its CUDA modules this machine compiled (those with a .cu
 #            source newer than the carried cache's unpacking); `paper.py unpack` joins it into .warpcache.tgz.
 #            .warpcache.tgz (git-ignored) travels with the last kit part, so a fresh machine skips the compile; without

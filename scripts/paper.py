@@ -124,7 +124,8 @@ def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Bu
     for line in left_out:
         print(f"left out: {line}")
     if not policies:
-        raise UserError(f"no Table V policy under {root} is finished yet: train one, or pass --unfinished")
+        raise UserError(f"no Table V policy under {root} to evaluate ({len(left_out)} left out, above): train one, or "
+                        "pass --unfinished")
     print(f"evaluating {', '.join(policies)} against {adversary} on {device}, into {out}")
     write_report(policies, out, adversary, device=resolve_device(device), budget=budget, resume=resume)
     print(f"wrote {Path(out) / 'report.md'}")

@@ -22,7 +22,8 @@ from warpadv.errors import UserError
 from warpadv.evaluation import metrics as ev
 from warpadv.evaluation.attack_transfer import MUJOCO_ATTACK_FIELDS, attack_transfer, recorded_adversary
 from warpadv.evaluation.mujoco_env import MujocoEnv
-from warpadv.evaluation.report import TINY, report
+from warpadv.evaluation.budget import TINY
+from warpadv.evaluation.report import report
 from warpadv.kernels.observations import NUM_OBS
 from warpadv.policies.frozen import SHIPPED
 from warpadv.policies.victim import check_victim

@@ -26,7 +26,8 @@ from warpadv.errors import UserError
 from warpadv.evaluation import metrics as ev
 from warpadv.evaluation import report as report_module
 from warpadv.evaluation import sim2sim
-from warpadv.evaluation.report import TINY, push_ratios, report
+from warpadv.evaluation.budget import TINY
+from warpadv.evaluation.report import push_ratios, report
 from warpadv.kernels.contact import NUM_PRIVILEGED
 from warpadv.kernels.observations import NUM_OBS
 from warpadv.policies.export import export_policy
@@ -432,4 +433,14 @@ def test_a_resumed_report_runs_only_what_its_results_lack(victim, tmp_path, monk
     assert tracked[3:] == ["second.pt"]
     with pytest.raises(UserError, match=r"other settings \(budget\).*nothing was run"):
         report(policies, out, budget=replace(TINY, num_envs=3), resume=True)
+    assert len(tracked) == 4
+    later = report({"second": second}, out, tiny=True, resume=True)  # the first not named (parked, say): it stays
+    saved = json.loads((out / "results.json").read_text())
+    assert list(later) == list(saved["results"]) == ["first", "second"] and later["first"] == results["first"]
+    assert saved["complete"] and saved["finished"] == ["first", "second"] and len(tracked) == 4
+    for name, text in (("old", json.dumps({"results": {}})), ("cut", "{\"results\": {")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(text)
+        with pytest.raises(UserError, match="recorded no settings" if name == "old" else "is no JSON"):
+            report(policies, tmp_path / name, tiny=True, resume=True)
     assert len(tracked) == 4

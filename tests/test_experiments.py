@@ -236,6 +236,12 @@ def test_a_resumed_chunks_first_iterations_stay_out_of_the_statistics_and_curves
     assert ledger.settled_curves(tmp_path, "count_per_step") == (settled, [values[i] for i in settled])
     assert experiments.read_curve(tmp_path, experiments.FIG2_METRIC)[0] == settled
     assert ledger.tail_mean(tmp_path, "count_per_step") == pytest.approx((3 * 5.0 + 27 * 1.0) / 30)
+    # a finetune's first chunk starts after its victim's iterations (first 2000): only its resumed chunk settles
+    (tmp_path / "progress.json").write_text(json.dumps({"first": 10, "chunks": [{"start_iteration": 10},
+                                                                               {"start_iteration": 30}]}))
+    assert ledger.settled_curves(tmp_path, "count_per_step")[0] == [i for i in range(40) if not 30 <= i < 30 + warmup]
+    (tmp_path / "progress.json").unlink()  # a folder of no chunk records: its curve as logged
+    assert ledger.settled_curves(tmp_path, "count_per_step")[0] == list(range(40))
 
 
 def test_a_finetune_in_chunks_runs_its_length_after_the_victims_iterations(root: Path, table5: dict,
@@ -452,6 +458,11 @@ def test_table5_evaluation_takes_the_finished_policies_and_says_what_it_left_out
     assert "shi" not in policies and left_out == [
         f"shi is not finished ({ledger.newest_checkpoint(shi).name}): pass --unfinished to evaluate it"]
     assert list(evaluation.table5_evaluation(camp, unfinished=True)[0]) == list(experiments.TABLES["table5"])
+    progress = json.loads((adversary.parent / "progress.json").read_text())
+    (adversary.parent / "progress.json").write_text(json.dumps({**progress, "finished": False}))
+    assert evaluation.table5_evaluation(camp)[1] is None  # an adversary that trains on: no report would resume
+    assert evaluation.table5_evaluation(camp)[2][0].startswith("Ours' adversary is not finished")
+    assert evaluation.table5_evaluation(camp, unfinished=True)[1] == adversary
     (tmp_path / "none").mkdir()
     result = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "evaluate", "--root",
                              str(tmp_path / "none"), "--out", str(tmp_path / "report")], capture_output=True, text=True)

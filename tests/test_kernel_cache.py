@@ -37,6 +37,7 @@ def cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """A kernel cache of its own, as Warp resolves one (a GPU compile re-resolves the path it does not remember)."""
     from warp._src import build
 
+    wp.init()  # first: an init inside the test would set the paths that the monkeypatch then puts back to None
     path = tmp_path.resolve() / wp.__version__
     path.mkdir()
     monkeypatch.setattr(wp.config, "kernel_cache_dir", str(path))

@@ -28,7 +28,8 @@ def table5_policies(root: str | Path, seed: int = VICTIM_SEED) -> list[dict]:
 def table5_evaluation(root: str | Path, unfinished: bool = False) -> tuple[dict[str, Path], Path | None, list[str]]:
     """What Table V's report evaluates under root: {row: checkpoint} of its policies in the paper's order (the
     finished ones, or every one trained so far with `unfinished`), Ours' adversary they face (None where it is
-    untrained or parked) and a line for each of them left out, saying what to do."""
+    untrained, parked or, without `unfinished`, unfinished) and a line for each of them left out, saying what to
+    do."""
     found, left_out = table5_policies(root), []
     adversary = next((p for p in found if p["row"] == "adversary"), None)
     if adversary is None:
@@ -36,6 +37,9 @@ def table5_evaluation(root: str | Path, unfinished: bool = False) -> tuple[dict[
     elif adversary["parked"]:
         left_out.append(f"Ours' adversary is parked in commit {adversary['parked'][:12]}: run `python scripts/paper.py "
                         f"unpark --root {root} --keep table5:ours` first")
+    elif not (adversary["finished"] or unfinished):  # its file changes as it trains: a report would not resume
+        left_out.append(f"Ours' adversary is not finished ({adversary['checkpoint'].name}): let it finish, or pass "
+                        "--unfinished")
     policies = {}
     for p in found:
         if p["row"] == "adversary":
@@ -46,7 +50,8 @@ def table5_evaluation(root: str | Path, unfinished: bool = False) -> tuple[dict[
             left_out.append(f"{p['row']} is not finished ({p['checkpoint'].name}): pass --unfinished to evaluate it")
         else:
             policies[p["row"]] = p["checkpoint"]
-    return policies, adversary["checkpoint"] if adversary and not adversary["parked"] else None, left_out
+    usable = adversary and not adversary["parked"] and (adversary["finished"] or unfinished)
+    return policies, adversary["checkpoint"] if usable else None, left_out
 
 
 def stage1_policies(roots: Sequence[str | Path], seed: int = VICTIM_SEED) -> list[dict]:

@@ -138,7 +138,8 @@ def build(out: str | Path = ".warpcache.tgz", tables: Sequence[str] = (), archs:
     """Train every row of the tables (default all) for one iteration at 2 envs on the CPU, in a scratch root, and
     run a tiny evaluation report, recording each module's CUDA build; then pack the cache into `out`. The runs'
     console is dropped with the scratch root: one line a row on stderr says how far it is."""
-    from ..evaluation import report as evaluation
+    from ..evaluation.budget import TINY
+    from ..evaluation.report import report
     from ..policies.frozen import SHIPPED
     from . import experiments
 
@@ -153,9 +154,9 @@ def build(out: str | Path = ".warpcache.tgz", tables: Sequence[str] = (), archs:
                                                                        flags=WORKLOAD_FLAGS))
                 for t in tables for name in experiments.TABLES[t]]
         # the evaluation's envs (pushes, stairs, tracking) against the shipped policies
-        jobs.append(("report", lambda: evaluation.report(
+        jobs.append(("report", lambda: report(
             {"walker": SHIPPED["victim"]}, Path(scratch) / "report", adversary=SHIPPED["adversary"],
-            budget=dataclasses.replace(evaluation.TINY, sim2sim_trials=0))))
+            budget=dataclasses.replace(TINY, sim2sim_trials=0))))
         with open(Path(scratch) / "console.log", "w") as log:
             for i, (label, job) in enumerate(jobs, 1):
                 with contextlib.redirect_stdout(log):

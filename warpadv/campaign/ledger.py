@@ -77,8 +77,9 @@ def read_curves(log_dir: Path, column: str) -> tuple[list[int], list[float]]:
 
 def settled_curves(log_dir: Path, column: str) -> tuple[list[int], list[float]]:
     """read_curves less the RESUME_WARMUP iterations from each resumed chunk's start (progress.json's chunks)."""
-    starts = [c["start_iteration"] for c in (read_progress(log_dir) or {"chunks": []})["chunks"]]
-    first = min(starts, default=0)
+    progress = read_progress(log_dir) or {}
+    starts = [c["start_iteration"] for c in progress.get("chunks", []) if "start_iteration" in c]
+    first = progress.get("first", min(starts, default=0))
     unsettled = {i for s in starts if s > first for i in range(s, s + RESUME_WARMUP)}
     pairs = [(i, v) for i, v in zip(*read_curves(log_dir, column)) if i not in unsettled]
     return [i for i, _ in pairs], [v for _, v in pairs]

@@ -16,11 +16,13 @@ def check_push_ramp(increment: float, largest: float, flags: tuple[str, str] = (
                         "as large")
 
 
-def check_random_push(push_range: float, pushes: int, flags: tuple[str, str] = ("--push-range", "--pushes")) -> None:
-    """The random push's reading (per axis U(-push_range, push_range), `pushes` of them), likewise."""
+def check_random_push(push_range: float, pushes: int, flags: tuple[str, str] = ("--push-range", "--pushes"),
+                      fewest: str = "1 or more") -> None:
+    """The random push's reading (per axis U(-push_range, push_range), `pushes` of them), likewise; `fewest` says
+    what the caller takes for pushes."""
     if push_range <= 0 or pushes < 1:
         raise UserError(f"the random push needs a positive range and at least one push, got {flags[0]} {push_range} "
-                        f"and {flags[1]} {pushes}: give a positive {flags[0]} and {flags[1]} 1 or more")
+                        f"and {flags[1]} {pushes}: give a positive {flags[0]} and {flags[1]} {fewest}")
 
 
 @dataclass
@@ -56,7 +58,8 @@ class Budget:
                             "(0 skips the random reading)")
         if self.random_pushes:
             check_random_push(self.random_push_range, self.random_pushes,
-                              ("--budget.random-push-range", "--budget.random-pushes"))
+                              ("--budget.random-push-range", "--budget.random-pushes"), "0 or more (0 skips it)")
+
 
 TINY = Budget(num_envs=2, attack_steps=10, episode_s=0.1, tracking_steps=10, push_increment=1.0,
               push_interval_s=0.1, push_max=1.0, random_pushes=1, stairs_time_s=0.2, sim2sim_trials=2, sim2sim_s=0.2)

@@ -217,19 +217,25 @@ def _digest(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
-def _kept(out: Path, settings: dict, digests: dict[str, str]) -> dict[str, dict]:
-    """The metrics out/results.json holds of each policy whose file is the same (by content): what a resumed report
-    need not run again. Refuses, in one line, a results.json of other settings (budget, device, adversary, spec)."""
-    path = out / "results.json"
+def _saved(out: Path, settings: dict) -> dict:
+    """out/results.json as a resumed report reads it ({} where there is none). Refuses, in one line, one that it
+    cannot go on with: unreadable, written by a report that recorded no settings, or of other settings (budget,
+    device, victim spec, adversary)."""
+    path, afresh = out / "results.json", "give another --out, or run without resuming to write it afresh"
     if not path.is_file():
         return {}
-    saved = json.loads(path.read_text())
-    if saved.get("settings") != settings:
-        differ = sorted(k for k in settings if (saved.get("settings") or {}).get(k) != settings[k])
-        raise UserError(f"{path} was written with other settings ({', '.join(differ) or 'none recorded'}): give "
-                        "another --out, or the same settings, to resume it; nothing was run")
-    return {name: metrics for name, metrics in saved["results"].items()
-            if name in digests and saved["digests"].get(name) == digests[name]}
+    try:
+        saved = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        raise UserError(f"{path} is no JSON (a write cut off?): {afresh}; nothing was run") from None
+    if "settings" not in saved or "digests" not in saved:
+        raise UserError(f"{path} was written by a report that recorded no settings or file digests: {afresh}; "
+                        "nothing was run")
+    if saved["settings"] != settings:
+        differ = sorted(k for k in settings if saved["settings"].get(k) != settings[k])
+        raise UserError(f"{path} was written with other settings ({', '.join(differ)}): {afresh}, or give the same "
+                        "settings to resume it; nothing was run")
+    return saved
 
 
 def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Path | None = None,
@@ -240,8 +246,10 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     its attack transfer to plain MuJoCo too), printing a line per metric as it finishes and rewriting
     out/results.json after each metric (so a cut-off run keeps what it finished); then write out/tracking.png,
     out/summary.png and out/report.md (the paper's numbers beside ours, and any attack transfer's section).
-    `resume` takes from out/results.json the metrics it holds of each policy whose file is unchanged, and runs
-    the rest: a report of several CPU-hours goes on over several calls."""
+    `resume` takes from out/results.json the metrics it holds of each policy whose file is unchanged (by content),
+    and runs the rest: a report of several CPU-hours goes on over several calls. A policy it holds that this call
+    does not name (parked, say) stays in the report as it was, and the columns keep the order they were first
+    evaluated in (so the first, Table V's Baseline, stays the ratios' base)."""
     b = budget or (TINY if tiny else Budget())
     b.check()
     out = Path(out)
@@ -254,19 +262,23 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     settings = {"budget": asdict(b), "device": device, "victim_spec": resolve_spec(victim_spec).name,
                 "adversary": _digest(adversary) if adversary is not None else None}
     digests = {name: _digest(path) for name, path in policies.items()}
-    kept = _kept(out, settings, digests) if resume else {}
+    saved = _saved(out, settings) if resume else {"results": {}, "digests": {}, "policies": {}, "finished": []}
+    kept = {n: m for n, m in saved["results"].items() if n in digests and saved["digests"].get(n) == digests[n]}
+    aside = [n for n in saved["results"] if n not in policies]  # saved, not named now: kept as they were
+    results = {n: dict(saved["results"][n]) if n in aside else {} for n in [*saved["results"], *policies]}
+    digests |= {n: saved["digests"][n] for n in aside}
+    paths = {**{n: saved["policies"][n] for n in aside}, **{n: str(p) for n, p in policies.items()}}
+    finished = {n for n in saved.get("finished", []) if n in aside}
     out.mkdir(parents=True, exist_ok=True)
-    results: dict[str, dict] = {}
 
-    def save() -> None:
-        complete = len(results) == len(policies) and all(len(r) == len(metrics) for r, metrics in
-                                                         zip(results.values(), planned.values()))
-        (out / "results.json").write_text(json.dumps({
+    def save() -> None:  # whole or not at all: a kill mid-write must not cost what the file held
+        partial_path = out / "results.json.partial"
+        partial_path.write_text(json.dumps({
             "budget": asdict(b), "tiny": b == TINY, "device": device, "settings": settings, "digests": digests,
-            "policies": {n: str(p) for n, p in policies.items()}, "results": results, "complete": complete},
-            indent=2))
+            "policies": paths, "results": results, "finished": sorted(finished),
+            "complete": all(n in finished for n in results)}, indent=2))
+        partial_path.replace(out / "results.json")
 
-    planned: dict[str, dict] = {}
     for name, path in policies.items():
         victim = victims[name]
         attack = partial(attack_success, path, num_envs=b.num_envs, steps=b.attack_steps, device=device,
@@ -287,7 +299,6 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
         }
         if adversary is not None:
             runs["attack"] = ("attack", partial(attack, adversary))
-        planned[name], results[name] = runs, {}
         for metric, (kind, run) in runs.items():
             if metric in kept.get(name, {}):
                 results[name][metric] = kept[name][metric]
@@ -295,6 +306,8 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
             else:
                 results[name][metric] = _timed(name, metric, kind, run)
             save()
+        finished.add(name)
+        save()
     _plots(results, out)
     ratios = push_ratios(results)
     ours = {name: {**_summary_row(r), "min_push_ratio": ratios[name]} for name, r in results.items()}
