@@ -11,7 +11,8 @@
     python scripts/paper.py park --keep ROW|FOLDER... [--root DIR]   # finished checkpoints out of the carried tree
     python scripts/paper.py unpark [--keep ROW|FOLDER...] [--root DIR]   # back from git history (all without --keep)
     python scripts/paper.py unpack CALL_DIR     # a device call's return (gpu_session.sh pack) into this tree
-    python scripts/paper.py evaluate --out DIR [--root DIR] [--device cpu] [--unfinished] [--no-resume] [--budget.*]
+    python scripts/paper.py evaluate --out DIR [--root DIR] [--rows ROW...] [--device cpu] [--unfinished] [--no-resume]
+                                     [--budget.*]
                                      # Table V's report at 240 agents, resumed where --out holds results
     python scripts/paper.py kernel-cache [--out .warpcache.tgz]   # a GPU's kernel cache, compiled on this CPU
 
@@ -111,14 +112,20 @@ def unpark(keep: tuple[str, ...] = (), root: str = "logs/paper") -> None:
 
 
 def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Budget = Budget(),
-             unfinished: bool = False, resume: bool = True) -> None:
+             unfinished: bool = False, resume: bool = True, rows: tuple[str, ...] = ()) -> None:
     """Table V's report (`evaluate.py report`, the paper's 240 agents by default): the root's Baseline and each
     finished finetune, in the paper's order, against Ours' adversary, into --out. It resumes by default: each
-    policy's metrics already in --out/results.json for the same file and settings are kept (--no-resume: afresh)."""
+    policy's metrics already in --out/results.json for the same file and settings are kept (--no-resume: afresh).
+    --rows takes some of them: two processes given other rows and one --out share its cores and keep each other's
+    results."""
     from warpadv.evaluation.report import report as write_report  # here: torch and warp load for this command only
     from warpadv.learning.train import resolve_device
 
+    table5 = experiments.TABLES["table5"]
+    if unknown := [r for r in rows if r not in table5]:
+        raise UserError(f"evaluate --rows: no Table V row {', '.join(unknown)}; choose from {', '.join(table5)}")
     policies, adversary, left_out = evaluation.table5_evaluation(_campaign_root(root), unfinished)
+    policies = {row: path for row, path in policies.items() if not rows or row in rows}
     if adversary is None:
         raise UserError(f"{left_out[0]}; nothing was evaluated")
     for line in left_out:

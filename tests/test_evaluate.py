@@ -347,6 +347,29 @@ def test_report_builds_with_tiny_settings(victim, tmp_path, capsys):
     assert (tmp_path / "export" / "tiny_victim" / "policy.pt").is_file()
 
 
+def test_two_resumed_reports_into_one_folder_keep_each_others_policies(victim, tmp_path, monkeypatch):
+    """Two processes given other policies and one out (each resuming) share one results.json: each save takes what
+    the other wrote for the policies it is not given, so neither loses the other's metrics."""
+    out, other = tmp_path / "report", tmp_path / "other.pt"
+    other.write_bytes(Path(victim).read_bytes())
+
+    def meanwhile(*args, **kwargs):  # the other process evaluates and saves while this one measures tracking
+        monkeypatch.setattr(report_module, "tracking_error", ev.tracking_error)
+        report({"other": other}, out, tiny=True, resume=True)
+        return ev.tracking_error(*args, **kwargs)
+
+    monkeypatch.setattr(report_module, "tracking_error", meanwhile)
+    results = report({"mine": victim}, out, tiny=True, resume=True)
+    saved = json.loads((out / "results.json").read_text())
+    assert list(saved["results"]) == list(results) == ["mine", "other"]
+    assert saved["complete"] and saved["finished"] == ["mine", "other"]
+    assert set(saved["results"]["other"]) == set(saved["results"]["mine"])
+    paper = _load_script("paper")
+    with pytest.raises(UserError, match="no Table V row nope; choose from baseline, "):
+        paper.evaluate(out=str(tmp_path / "refused"), root=str(tmp_path), rows=("ours", "nope"))
+    assert not (tmp_path / "refused").exists()
+
+
 def test_min_push_ratios_are_to_the_first_policy():
     """Table V's comparison: each row's push over Baseline's (the first column); none where a push is missing."""
     def pushed(mean):

@@ -3,8 +3,10 @@ each victim, beside the paper's numbers (out/results.json, report.md and two plo
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict
@@ -248,8 +250,9 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     out/summary.png and out/report.md (the paper's numbers beside ours, and any attack transfer's section).
     `resume` takes from out/results.json the metrics it holds of each policy whose file is unchanged (by content),
     and runs the rest: a report of several CPU-hours goes on over several calls. A policy it holds that this call
-    does not name (parked, say) stays in the report as it was, and the columns keep the order they were first
-    evaluated in (so the first, Table V's Baseline, stays the ratios' base)."""
+    does not name (parked, or another process's) stays in results.json as it is there, and the columns keep the
+    order they were first evaluated in (so the first, Table V's Baseline, stays the ratios' base); report.md and
+    the plots show the policies whose every metric ran."""
     b = budget or (TINY if tiny else Budget())
     b.check()
     out = Path(out)
@@ -262,7 +265,7 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     settings = {"budget": asdict(b), "device": device, "victim_spec": resolve_spec(victim_spec).name,
                 "adversary": _digest(adversary) if adversary is not None else None}
     digests = {name: _digest(path) for name, path in policies.items()}
-    saved = _saved(out, settings) if resume else {"results": {}, "digests": {}, "policies": {}, "finished": []}
+    saved = (_saved(out, settings) if resume else {}) or {"results": {}, "digests": {}, "policies": {}}
     kept = {n: m for n, m in saved["results"].items() if n in digests and saved["digests"].get(n) == digests[n]}
     aside = [n for n in saved["results"] if n not in policies]  # saved, not named now: kept as they were
     results = {n: dict(saved["results"][n]) if n in aside else {} for n in [*saved["results"], *policies]}
@@ -271,13 +274,25 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     finished = {n for n in saved.get("finished", []) if n in aside}
     out.mkdir(parents=True, exist_ok=True)
 
-    def save() -> None:  # whole or not at all: a kill mid-write must not cost what the file held
-        partial_path = out / "results.json.partial"
-        partial_path.write_text(json.dumps({
-            "budget": asdict(b), "tiny": b == TINY, "device": device, "settings": settings, "digests": digests,
-            "policies": paths, "results": results, "finished": sorted(finished),
-            "complete": all(n in finished for n in results)}, indent=2))
-        partial_path.replace(out / "results.json")
+    def save() -> None:
+        """results.json whole or not at all (a kill mid-write must not cost what it held), under a lock on out; a
+        resumed report first takes what another one of its settings wrote there for the policies it is not given,
+        so two processes evaluating other policies into one folder keep each other's."""
+        folder = os.open(out, os.O_RDONLY)
+        try:
+            fcntl.flock(folder, fcntl.LOCK_EX)
+            other = _saved(out, settings) if resume else {}
+            for n in (n for n in other.get("results", {}) if n not in policies):
+                results[n], digests[n], paths[n] = other["results"][n], other["digests"][n], other["policies"][n]
+                (finished.add if n in other.get("finished", []) else finished.discard)(n)
+            partial_path = out / "results.json.partial"
+            partial_path.write_text(json.dumps({
+                "budget": asdict(b), "tiny": b == TINY, "device": device, "settings": settings, "digests": digests,
+                "policies": paths, "results": results, "finished": sorted(finished),
+                "complete": all(n in finished for n in results)}, indent=2))
+            partial_path.replace(out / "results.json")
+        finally:
+            os.close(folder)  # and with it the lock
 
     for name, path in policies.items():
         victim = victims[name]
@@ -308,9 +323,10 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
             save()
         finished.add(name)
         save()
-    _plots(results, out)
-    ratios = push_ratios(results)
-    ours = {name: {**_summary_row(r), "min_push_ratio": ratios[name]} for name, r in results.items()}
+    shown = {n: r for n, r in results.items() if n in finished}  # not one cut off, or still measured elsewhere
+    _plots(shown, out)
+    ratios = push_ratios(shown)
+    ours = {name: {**_summary_row(r), "min_push_ratio": ratios[name]} for name, r in shown.items()}
     (out / "report.md").write_text(
         "# Evaluation report\n\n"
         f"Sizes: {', '.join(f'{k}={v}' for k, v in asdict(b).items())}"
@@ -318,7 +334,7 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
         f"Adversary: {adversary or 'none'}. Victim spec: {resolve_spec(victim_spec).name}.\n\n"
         "The termination count per step depends on the env count (num_envs above); "
         "`warpadv.evaluation.metrics.attack_success` gives its conversion to terminations per episode.\n\n"
-        "## This run\n\n" + _table(ours) + "\n\n" + transfer_section(results) +
+        "## This run\n\n" + _table(ours) + "\n\n" + transfer_section(shown) +
         "## The paper's numbers (for comparison)\n\n"
         "Table V (min push, its six policies), Sec. IV-D (sim-to-sim falls in 15 trials, blind policies, "
         "unseen terrain) and Table IV (the Stage I victim under force-only adversaries, each trained without "
