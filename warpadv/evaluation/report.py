@@ -267,11 +267,9 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     digests = {name: _digest(path) for name, path in policies.items()}
     saved = (_saved(out, settings) if resume else {}) or {"results": {}, "digests": {}, "policies": {}}
     kept = {n: m for n, m in saved["results"].items() if n in digests and saved["digests"].get(n) == digests[n]}
-    aside = [n for n in saved["results"] if n not in policies]  # saved, not named now: kept as they were
-    results = {n: dict(saved["results"][n]) if n in aside else {} for n in [*saved["results"], *policies]}
-    digests |= {n: saved["digests"][n] for n in aside}
-    paths = {**{n: saved["policies"][n] for n in aside}, **{n: str(p) for n, p in policies.items()}}
-    finished = {n for n in saved.get("finished", []) if n in aside}
+    # in the order first evaluated; the policies not named now are filled in from the file by each save
+    results: dict[str, dict] = {n: {} for n in [*saved["results"], *policies]}
+    paths, finished = {n: str(p) for n, p in policies.items()}, set()
     out.mkdir(parents=True, exist_ok=True)
 
     def save() -> None:

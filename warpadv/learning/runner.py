@@ -126,7 +126,7 @@ class Runner(OnPolicyRunner):
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = {**self.meta, "obs_groups": self.cfg["obs_groups"], "env_state": env_state(self.env),
                           "task_state": self.task_state() if self.task_state else {},
-                          "saved_unix": time.time(),  # a killed chunk's record ends here (campaign/ledger.py)
+                          "saved_unix": time.time(),  # a killed chunk's record ends here (campaign/chunks.py)
                           **(infos or {})}
         torch.save(saved, f"{path}.tmp")
         os.replace(f"{path}.tmp", path)
