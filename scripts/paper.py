@@ -15,6 +15,8 @@
                                      [--budget.*]
                                      # Table V's report at 240 agents, resumed where --out holds results
     python scripts/paper.py kernel-cache [--out .warpcache.tgz]   # a GPU's kernel cache, compiled on this CPU
+    python scripts/paper.py ship [--root DIR] [--report RESULTS_JSON]   # its victim, Ours' adversary and finetune
+                                     # become assets/policies' defaults, with their records
 
 table5 rows: baseline (Stage I), shi, no_privileged, no_rnd, no_stochastic, ours. table4 rows
 (force-only adversaries): full, no_air_time, no_thigh_shank_contact, no_contact_forces, and Fig. 2's
@@ -46,7 +48,7 @@ from warpadv.evaluation.budget import Budget
 USAGE = ("usage: paper.py {table5,table4,memory} ROW [--stage all|attack|finetune] [--root DIR] "
          "[--reward-weights paper|tuned] [flags] | paper.py fig2 ... | paper.py status | paper.py results | "
          "paper.py victim ... | paper.py park|unpark --keep ... | paper.py unpack CALL_DIR | "
-         "paper.py evaluate --out DIR | paper.py kernel-cache")
+         "paper.py evaluate --out DIR | paper.py kernel-cache | paper.py ship")
 
 
 def fig2(log_dirs: Annotated[tuple[str, ...], tyro.conf.Positional] = (), root: str = "logs/paper",
@@ -138,6 +140,16 @@ def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Bu
     print(f"wrote {Path(out) / 'report.md'}")
 
 
+def ship(root: str = "logs/paper", report: str | None = None) -> None:
+    """Make the root's victim, Ours' adversary and Ours' finetune the shipped policies (assets/policies'
+    locomotion.pt, adversary.pt, finetuned.pt), each with a .json record of its training; --report (a Table V
+    results.json, `paper.py evaluate`) adds the Baseline's and Ours' evaluation. Commit them after."""
+    from warpadv.campaign import shipping
+
+    for path in shipping.ship(_campaign_root(root), report):
+        print(f"wrote {path}")
+
+
 def unpack(call_dir: Annotated[str, tyro.conf.Positional]) -> None:
     """Unpack a device call's return (the folder its files came back to: gpu_session.sh pack's campaign.tar.part*,
     warpcache.tgz.part*) into this tree: each stage folder that trained further there, new console logs, the
@@ -187,7 +199,7 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 0
     commands = {"fig2": fig2, "status": status, "results": results, "tidy": tidy, "victim": victim, "park": park,
-                "unpark": unpark, "unpack": unpack, "evaluate": evaluate,
+                "unpark": unpark, "unpack": unpack, "evaluate": evaluate, "ship": ship,
                 "kernel-cache": kernel_cache}
     if argv[:1] and argv[0] in commands:
         return run_cli(lambda: tyro.cli(commands[argv[0]], args=argv[1:]))

@@ -11,7 +11,7 @@ from warpadv.errors import UserError
 from warpadv.learning.train import load_runner_state
 from warpadv.policies.checkpoint import check_networks, check_task, infos, load_checkpoint
 from warpadv.policies.frozen import resolve_policy_path
-from warpadv.simulation.config import EnvCfg, TerminationCfg
+from warpadv.simulation.config import EnvCfg, RewardSet, TerminationCfg
 
 from .attack import AttackTask
 from .locomotion import LocomotionTask
@@ -34,14 +34,26 @@ class FinetuneTask(AttackTask):
     env: EnvCfg = field(default_factory=_stochastic_env)
     naive: bool = False
     """Shi et al.'s naive scheme: only 5% of the envs attacked, hard terminations (--shi sets it)."""
+    reward_weights: RewardSet | None = None
+    """Table II's reward set; by default the one its walker was trained with (--resume's, else --victim's, as the
+    checkpoint records it; tuned where it records none), since Stages I and III share Eq. 5's rewards."""
 
     def __post_init__(self) -> None:
+        if self.reward_weights is None:
+            self.reward_weights = self._walker_reward_set()
         super().__post_init__()
         if self.shi:  # Shi's baseline: Shi's adversary (layout set above) and Shi's finetune scheme
             self.naive = True
         if self.naive and self.attack.attacked_fraction != AttackCfg.attacked_fraction:
             raise UserError(f"--naive/--shi attack 5% of the envs, but --attack.attacked-fraction "
                             f"{self.attack.attacked_fraction} was given too: drop one of them")
+
+    def _walker_reward_set(self) -> RewardSet:
+        if self.resume is None and self.victim_spec != "warpadv":
+            return "tuned"  # validate() refuses a victim trained elsewhere, in its own line
+        walker, what = (self.resume, "--resume") if self.resume else (resolve_policy_path(self.victim, "victim"),
+                                                                      "--victim")
+        return infos(load_checkpoint(walker, what)).get("reward_weights") or "tuned"
 
     stop_reason = LocomotionTask.stop_reason  # no plateau stop: the p_max ramp spans all the iterations
 

@@ -323,7 +323,8 @@ def test_reward_sets_resolve_exactly(reward_set, expected):
 
 @pytest.mark.parametrize("task_cls", [LocomotionTask, AttackTask, FinetuneTask])
 def test_reward_weights_flag_picks_the_set(task_cls):
-    tuned = tyro.cli(task_cls, args=[])
+    # a finetune's default is its victim's set (test_resume), the other tasks' is tuned
+    tuned = tyro.cli(task_cls, args=["--reward-weights", "tuned"] if task_cls is FinetuneTask else [])
     paper = tyro.cli(task_cls, args=["--reward-weights", "paper"])
     assert reward_fields(tuned.env.rewards) == {**TUNED, **OURS}
     assert reward_fields(paper.env.rewards) == {**TABLE_II, **OURS}

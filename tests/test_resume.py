@@ -245,7 +245,7 @@ BAD_CHECKPOINTS = {  # case: (write the file, the task given it, what the one li
     "victim of another reward set": (
         lambda d: _variant(d, "locomotion.pt", "v.pt", {"task": "locomotion", "obs_groups": WALKER,
                                                          "reward_weights": "paper"}),
-        lambda p: FinetuneTask(victim=p), "was trained with --reward-weights paper"),
+        lambda p: FinetuneTask(victim=p, reward_weights="tuned"), "was trained with --reward-weights paper"),
 }
 
 
@@ -260,3 +260,17 @@ def test_a_bad_checkpoint_fails_in_a_second_with_one_line(case: str, tmp_path: P
     assert time.perf_counter() - start < 2.0
     assert message in str(err.value) and "\n" not in str(err.value)
     assert not (tmp_path / "log").exists()  # nothing written either
+
+
+def test_a_finetune_takes_its_walkers_reward_set_unless_told(tmp_path: Path) -> None:
+    """Stages I and III share Eq. 5's rewards, so a finetune defaults to the set its checkpoint records."""
+    def walker(name: str, reward_set: str | None) -> str:
+        return _variant(tmp_path, "locomotion.pt", name, {"task": "locomotion", "obs_groups": WALKER} |
+                        ({"reward_weights": reward_set} if reward_set else {}))
+    paper, tuned, unrecorded = walker("p.pt", "paper"), walker("t.pt", "tuned"), walker("u.pt", None)
+    assert FinetuneTask(victim=paper).reward_weights == "paper"
+    assert FinetuneTask(victim=paper).env.rewards.feet_air_time == 1.0  # Table II's weight, resolved
+    assert FinetuneTask(victim=tuned).reward_weights == "tuned"
+    assert FinetuneTask(victim=unrecorded).reward_weights == "tuned"
+    assert FinetuneTask(victim=tuned, resume=paper).reward_weights == "paper"  # a resumed finetune: its own set
+    assert FinetuneTask(victim=paper, reward_weights="tuned").reward_weights == "tuned"  # validate() then refuses

@@ -12,10 +12,13 @@ from ..errors import UserError
 from .checkpoint import load_checkpoint, mlp_dims, recurrent_cfg, require_checkpoint
 
 POLICY_DIR = Path(__file__).resolve().parents[2] / "assets" / "policies"
-SHIPPED = {"victim": POLICY_DIR / "locomotion.pt", "adversary": POLICY_DIR / "adversary.pt"}
+SHIPPED = {"victim": POLICY_DIR / "locomotion.pt", "adversary": POLICY_DIR / "adversary.pt",
+           "finetuned": POLICY_DIR / "finetuned.pt"}
+"""The shipped policies by role; `paper.py ship` writes them from a campaign (the finetune: Ours' row of Table V)."""
 HOW_TO_MAKE = {
     "victim": "python scripts/train.py --task locomotion",
     "adversary": "python scripts/train.py --task attack",
+    "finetuned": "python scripts/train.py --task finetune",
 }
 
 

@@ -1,0 +1,142 @@
+"""Ship a campaign's policies: its victim (Stage I), Ours' adversary and Ours' finetune become assets/policies'
+locomotion.pt, adversary.pt and finetuned.pt, the defaults of every later stage, each beside a record of how it was
+trained (`paper.py ship`). The record comes from the run's own folder: its command, chunks (date, device,
+iterations, env-steps/s, wall time), curves and the report that judged it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import statistics
+import subprocess
+from pathlib import Path
+
+from ..errors import UserError
+from ..policies.frozen import POLICY_DIR, SHIPPED
+from . import ledger
+from .experiments import TABLES, VICTIM_SEED, adversary_dir, finetune_dir, stage1_dir
+
+CURVE_EVERY = 100
+"""A record's curves: means over blocks of CURVE_EVERY iterations of the run's settled curves (curves.csv holds
+every iteration)."""
+CURVE_COLUMNS = ("terrain_level", "episode_metric", "count_per_step", "lin_vel_error", "ang_vel_error")
+STAGES = {"victim": "I (locomotion): the campaign's victim", "adversary": "II (attack): Table V's Ours adversary",
+          "finetuned": "III (finetune): Table V's Ours row, the victim finetuned under Ours' adversary"}
+
+
+def shipped_runs(root: Path, seed: int = VICTIM_SEED) -> dict[str, Path]:
+    """{role: stage folder} of what ships from root, or one line naming what is not ready and what to run."""
+    ours = TABLES["table5"]["ours"]
+    runs = {"victim": stage1_dir(root, seed), "adversary": adversary_dir(root, ours.adversary, seed),
+            "finetuned": finetune_dir(root, "ours", seed)}
+    verdict = ledger.read_campaign(root).get("victim")
+    if not (verdict and verdict["accepted"] and ledger.judged(verdict, ledger.newest_checkpoint(runs["victim"]))):
+        raise UserError(f"{root}'s Stage I is not judged its victim: evaluate it and run `python scripts/paper.py "
+                        f"victim --report RESULTS_JSON --root {root}` first")
+    for role, run in runs.items():
+        if ledger.newest_checkpoint(run) is None or not ledger.finished(run):
+            raise UserError(f"{run} is not a finished run (the {role} that ships): train it to its end with "
+                            f"`python scripts/paper.py table5 ours --root {root} ...` first")
+    return runs
+
+
+def _git(*args: str) -> str | None:
+    """git's answer, or None where there is no git or no answer (a tree without history)."""
+    try:
+        done = subprocess.run(["git", *args], capture_output=True, text=True)
+    except OSError:
+        return None
+    return (done.stdout.strip() or None) if done.returncode == 0 else None
+
+
+def _curves(run: Path) -> dict:
+    """The run's settled curves as means over consecutive blocks of CURVE_EVERY iterations (a single iteration's
+    value is noisy: few episodes end in one), each row named by its block's last iteration."""
+    rows = {}
+    for c in CURVE_COLUMNS:
+        for i, v in zip(*ledger.settled_curves(run, c)):
+            rows.setdefault(i // CURVE_EVERY, {}).setdefault(c, []).append((i, v))
+    table = []
+    for block in sorted(rows):
+        cols = rows[block]
+        last = max(i for pairs in cols.values() for i, _ in pairs)
+        table.append([last, *(round(statistics.mean(v for _, v in cols[c]), 4) if c in cols else None
+                              for c in CURVE_COLUMNS)])
+    return {"columns": ["last iteration", *CURVE_COLUMNS], "block": CURVE_EVERY, "rows": table}
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _evaluation(report: Path | None, row: str, checkpoint: Path, adversary: Path) -> dict | None:
+    """The report's metrics of Table V's row (None where it has none), or one line where the report evaluated
+    another file than checkpoint, or against another adversary (`evaluate.py report` keeps 16 hex digits of each)."""
+    if report is None:
+        return None
+    data = json.loads(report.read_text())
+    if row not in data.get("finished", []):
+        return None
+    if data["digests"][row] != _sha256(checkpoint)[:16] or data["settings"]["adversary"] != _sha256(adversary)[:16]:
+        raise UserError(f"--report {report} evaluated another {row} or adversary than {checkpoint} and {adversary}: "
+                        f"evaluate these (`python scripts/paper.py evaluate`), or ship without --report")
+    return {"report": str(report), "device": data["device"], "num_envs": data["budget"]["num_envs"],
+            "adversary": data["settings"]["adversary"], "metrics": data["results"][row]}
+
+
+def _in_repo(path: Path) -> str:
+    """path as the repository names it (relative to its root), where it lies inside it."""
+    repo = POLICY_DIR.parents[1]
+    return str(path.resolve().relative_to(repo)) if path.resolve().is_relative_to(repo) else str(path)
+
+
+def record(root: Path, runs: dict[str, Path], role: str, shipped: Path, report: Path | None) -> dict:
+    """What a shipped file's .json says: its source, how it was trained, its curves and its evaluation."""
+    run = runs[role]
+    progress, checkpoint = ledger.read_progress(run), ledger.newest_checkpoint(run)
+    chunks = progress["chunks"]
+    task = json.loads((run / "task.json").read_text())
+    num_envs = json.loads((run / "summary.json").read_text())["num_envs"]  # task.json's None: the device's default
+    steps = task["ppo"]["num_steps_per_env"] * num_envs
+    done = progress["done"]
+    before = _git("log", "-1", "--format=%h", "--", str(shipped)) if shipped.is_file() else None
+    return {
+        "file": _in_repo(shipped), "stage": STAGES[role],
+        "source": str(checkpoint), "sha256": _sha256(checkpoint),
+        "source_commit": _git("log", "-1", "--format=%h", "--", str(run)),
+        "replaces": f"git show {before}:{_in_repo(shipped)}" if before else None,
+        "reward_weights": task["reward_weights"], "seed": task["seed"], "num_envs": num_envs,
+        "iterations": done, "target": progress["target"], "first_iteration": progress["first"],
+        "env_steps": done * steps, "devices": sorted({c["device_name"] for c in chunks}),
+        "dates": sorted({c["date"] for c in chunks}),
+        "training_wall_time_s": round(sum(c["wall_time_s"] or 0.0 for c in chunks), 1),
+        "command": "python scripts/train.py " + " ".join(progress["args"]),
+        "chunks": chunks,
+        "curves": _curves(run), "curves_file": str(run / "curves.csv"),
+        "victim_verdict": ledger.read_campaign(root).get("victim") if role == "victim" else None,
+        "evaluation": _evaluation(report, row, checkpoint, ledger.newest_checkpoint(runs["adversary"]))
+        if (row := {"victim": "baseline", "finetuned": "ours"}.get(role)) else None,
+    }
+
+
+def ship(root: str | Path, report: str | Path | None = None, dest: Path | None = None) -> list[Path]:
+    """Copy root's victim, Ours' adversary and Ours' finetune over the shipped policies (in dest, default
+    assets/policies) with their records; `report` is a Table V results.json whose Baseline and Ours rows the records
+    take. Returns the files written."""
+    root, report = Path(root), Path(report) if report is not None else None
+    if report is not None and not report.is_file():
+        raise UserError(f"--report {report} is no file: give a Table V report's results.json (paper.py evaluate)")
+    runs = shipped_runs(root)
+    shipped = {role: SHIPPED[role] if dest is None else Path(dest) / SHIPPED[role].name for role in runs}
+    records = {role: record(root, runs, role, shipped[role], report) for role in runs}  # every check before a write
+    written = []
+    for role, run in runs.items():
+        shipped[role].parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(ledger.newest_checkpoint(run), shipped[role])
+        note = shipped[role].with_suffix(".json")
+        note.write_text(json.dumps(records[role], indent=1) + "\n")
+        written += [shipped[role], note]
+    return written
+
