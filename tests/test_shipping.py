@@ -91,6 +91,10 @@ def test_ship_copies_the_three_and_records_their_training_and_evaluation(campaig
         block = [i for i in range(second - second % 100, second - second % 100 + 100) if not second <= i < second + 10]
         row = next(r for r in rows if r[0] == block[-1])
         assert row[1] == pytest.approx(statistics.mean(0.001 * (i - first) for i in block), abs=1e-4)
+    old = json.loads((tmp_path / "policies" / "locomotion.json").read_text()) | {"replaces": "git show abc:x.pt"}
+    (tmp_path / "policies" / "locomotion.json").write_text(json.dumps(old))
+    shipping.ship(campaign, report, dest=tmp_path / "policies")  # again, the same files: the first one's "replaces"
+    assert json.loads((tmp_path / "policies" / "locomotion.json").read_text())["replaces"] == "git show abc:x.pt"
     notes = {r: json.loads((tmp_path / "policies" / shipping.SHIPPED[r].name).with_suffix(".json").read_text())
              for r in RUNS}
     assert notes["victim"]["evaluation"]["metrics"] == {"min_push": 2.16}

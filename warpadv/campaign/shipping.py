@@ -102,11 +102,15 @@ def record(root: Path, runs: dict[str, Path], role: str, shipped: Path, report: 
     steps = task["ppo"]["num_steps_per_env"] * num_envs
     done = progress["done"]
     before = _git("log", "-1", "--format=%h", "--", str(shipped)) if shipped.is_file() else None
+    replaces = f"git show {before}:{_in_repo(shipped)}" if before else None
+    note = shipped.with_suffix(".json")
+    if shipped.is_file() and _sha256(shipped) == _sha256(checkpoint) and note.is_file():  # shipped again, the same
+        replaces = json.loads(note.read_text()).get("replaces")  # file: what it replaced the first time
     return {
         "file": _in_repo(shipped), "stage": STAGES[role],
         "source": str(checkpoint), "sha256": _sha256(checkpoint),
         "source_commit": _git("log", "-1", "--format=%h", "--", str(run)),
-        "replaces": f"git show {before}:{_in_repo(shipped)}" if before else None,
+        "replaces": replaces,
         "reward_weights": task["reward_weights"], "seed": task["seed"], "num_envs": num_envs,
         "iterations": done, "target": progress["target"], "first_iteration": progress["first"],
         "env_steps": done * steps, "devices": sorted({c["device_name"] for c in chunks}),
