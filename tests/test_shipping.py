@@ -57,7 +57,8 @@ def _report(campaign: Path, tmp_path: Path, baseline: Path | None = None) -> Pat
         "device": "cpu", "budget": {"num_envs": 240}, "settings": {"adversary": _digest(files["adversary"])},
         "finished": ["baseline", "ours"], "digests": {"baseline": _digest(baseline or files["baseline"]),
                                                       "ours": _digest(files["ours"])},
-        "results": {"baseline": {"min_push": 2.16}, "ours": {"min_push": 2.5}}}))
+        "results": {"baseline": {"min_push": 2.16},
+                    "ours": {"min_push": 2.5, "push": {"per_agent": [1.0, 2.0], "n": 2}}}}))
     return report
 
 
@@ -98,7 +99,7 @@ def test_ship_copies_the_three_and_records_their_training_and_evaluation(campaig
     notes = {r: json.loads((tmp_path / "policies" / shipping.SHIPPED[r].name).with_suffix(".json").read_text())
              for r in RUNS}
     assert notes["victim"]["evaluation"]["metrics"] == {"min_push": 2.16}
-    assert notes["finetuned"]["evaluation"]["metrics"] == {"min_push": 2.5}
+    assert notes["finetuned"]["evaluation"]["metrics"] == {"min_push": 2.5, "push": {"n": 2}}  # the report keeps lists
     assert notes["adversary"]["evaluation"] is None and notes["victim"]["victim_verdict"]["fall_rate"] == 0.066
 
 

@@ -83,7 +83,12 @@ def _evaluation(report: Path | None, row: str, checkpoint: Path, adversary: Path
         raise UserError(f"--report {report} evaluated another {row} or adversary than {checkpoint} and {adversary}: "
                         f"evaluate these (`python scripts/paper.py evaluate`), or ship without --report")
     return {"report": str(report), "device": data["device"], "num_envs": data["budget"]["num_envs"],
-            "adversary": data["settings"]["adversary"], "metrics": data["results"][row]}
+            "adversary": data["settings"]["adversary"], "metrics": _without_lists(data["results"][row])}
+
+
+def _without_lists(metrics: dict) -> dict:
+    """The metrics less their per-agent lists (the report keeps those)."""
+    return {k: _without_lists(v) if isinstance(v, dict) else v for k, v in metrics.items() if not isinstance(v, list)}
 
 
 def _in_repo(path: Path) -> str:
