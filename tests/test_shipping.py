@@ -110,6 +110,14 @@ def test_ship_says_what_is_not_ready_and_writes_nothing(campaign: Path, tmp_path
         shipping.ship(campaign, stale, dest=dest)
     with pytest.raises(UserError, match="--report nope.json is no file"):
         shipping.ship(campaign, "nope.json", dest=dest)
+    checkpoint = campaign / RUNS["finetuned"][0] / "model_3499.pt"
+    parked = {"finetune/ours/seed1/model_3499.pt": {"blob": "0" * 40, "commit": "1" * 40}}
+    (campaign / "parked.json").write_text(json.dumps(parked))
+    checkpoint.rename(tmp_path / "parked.pt")
+    with pytest.raises(UserError, match="finetune/ours/seed1's checkpoint is parked .*paper.py unpark --root"):
+        shipping.ship(campaign, dest=dest)
+    (campaign / "parked.json").unlink()
+    (tmp_path / "parked.pt").rename(checkpoint)
     (campaign / RUNS["finetuned"][0]).rename(tmp_path / "finished")
     _run(campaign / RUNS["finetuned"][0], "finetune", 2000, 1500, finished=False)  # killed on its way
     with pytest.raises(UserError, match=r"finetune/ours/seed1 is not a finished run \(the finetuned that ships\)"):

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ..errors import UserError
 from ..policies.frozen import POLICY_DIR, SHIPPED
-from . import ledger
+from . import ledger, parking
 from .experiments import TABLES, VICTIM_SEED, adversary_dir, finetune_dir, stage1_dir
 
 CURVE_EVERY = 100
@@ -36,6 +36,9 @@ def shipped_runs(root: Path, seed: int = VICTIM_SEED) -> dict[str, Path]:
         raise UserError(f"{root}'s Stage I is not judged its victim: evaluate it and run `python scripts/paper.py "
                         f"victim --report RESULTS_JSON --root {root}` first")
     for role, run in runs.items():
+        if parking.parked_in(root, run):
+            raise UserError(f"{run}'s checkpoint is parked (the {role} that ships): run `python scripts/paper.py "
+                            f"unpark --root {root}` first")
         if ledger.newest_checkpoint(run) is None or not ledger.finished(run):
             raise UserError(f"{run} is not a finished run (the {role} that ships): train it to its end with "
                             f"`python scripts/paper.py table5 ours --root {root} ...` first")
