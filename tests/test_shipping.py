@@ -4,7 +4,6 @@ Ours' finetune become the shipped three, each with a record of its training, or 
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import statistics
 import subprocess
@@ -16,6 +15,7 @@ import pytest
 
 from warpadv.campaign import shipping
 from warpadv.errors import UserError
+from warpadv.policies.checkpoint import file_digest
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = {"victim": ("stage1/seed1", "locomotion", 0, 2000), "adversary": ("adversary/full/seed1", "attack", 0, 1500),
@@ -44,19 +44,15 @@ def _run(folder: Path, task: str, first: int, target: int, finished: bool = True
         z.writestr("data.pkl", task * 100)
 
 
-def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-
-
 def _report(campaign: Path, tmp_path: Path, baseline: Path | None = None) -> Path:
     """A Table V results.json of the campaign's Baseline (or another file) and Ours against its adversary."""
     files = {row: campaign / RUNS[role][0] / f"model_{RUNS[role][2] + RUNS[role][3] - 1}.pt"
              for row, role in (("baseline", "victim"), ("ours", "finetuned"), ("adversary", "adversary"))}
     report = tmp_path / "results.json"
     report.write_text(json.dumps({
-        "device": "cpu", "budget": {"num_envs": 240}, "settings": {"adversary": _digest(files["adversary"])},
-        "finished": ["baseline", "ours"], "digests": {"baseline": _digest(baseline or files["baseline"]),
-                                                      "ours": _digest(files["ours"])},
+        "device": "cpu", "budget": {"num_envs": 240}, "settings": {"adversary": file_digest(files["adversary"])},
+        "finished": ["baseline", "ours"], "digests": {"baseline": file_digest(baseline or files["baseline"]),
+                                                      "ours": file_digest(files["ours"])},
         "results": {"baseline": {"min_push": 2.16},
                     "ours": {"min_push": 2.5, "push": {"per_agent": [1.0, 2.0], "n": 2}}}}))
     return report

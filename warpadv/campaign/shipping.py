@@ -6,7 +6,6 @@ iterations, env-steps/s, wall time), curves and the report that judged it.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import statistics
@@ -14,6 +13,7 @@ import subprocess
 from pathlib import Path
 
 from ..errors import UserError
+from ..policies.checkpoint import file_digest
 from ..policies.frozen import POLICY_DIR, SHIPPED
 from . import ledger, parking
 from .experiments import TABLES, VICTIM_SEED, adversary_dir, finetune_dir, stage1_dir
@@ -22,6 +22,8 @@ CURVE_EVERY = 100
 """A record's curves: means over blocks of CURVE_EVERY iterations of the run's settled curves (curves.csv holds
 every iteration)."""
 CURVE_COLUMNS = ("terrain_level", "episode_metric", "count_per_step", "lin_vel_error", "ang_vel_error")
+EVALUATED = {"victim": "baseline", "finetuned": "ours"}
+"""The Table V report's row that judged each shipped role."""
 STAGES = {"victim": "I (locomotion): the campaign's victim", "adversary": "II (attack): Table V's Ours adversary",
           "finetuned": "III (finetune): Table V's Ours row, the victim finetuned under Ours' adversary"}
 
@@ -70,19 +72,14 @@ def _curves(run: Path) -> dict:
     return {"columns": ["last iteration", *CURVE_COLUMNS], "block": CURVE_EVERY, "rows": table}
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def _evaluation(report: Path | None, row: str, checkpoint: Path, adversary: Path) -> dict | None:
+def _evaluation(report: Path | None, data: dict | None, row: str | None, shipping: dict[str, tuple[Path, str]],
+                role: str) -> dict | None:
     """The report's metrics of Table V's row (None where it has none), or one line where the report evaluated
-    another file than checkpoint, or against another adversary (`evaluate.py report` keeps 16 hex digits of each)."""
-    if report is None:
+    another file than the role's or faced another adversary (shipping: {role: (checkpoint, digest)})."""
+    if data is None or row not in data.get("finished", []):
         return None
-    data = json.loads(report.read_text())
-    if row not in data.get("finished", []):
-        return None
-    if data["digests"][row] != _sha256(checkpoint)[:16] or data["settings"]["adversary"] != _sha256(adversary)[:16]:
+    (checkpoint, digest), (adversary, adversary_digest) = shipping[role], shipping["adversary"]
+    if data["digests"][row] != digest or data["settings"]["adversary"] != adversary_digest:
         raise UserError(f"--report {report} evaluated another {row} or adversary than {checkpoint} and {adversary}: "
                         f"evaluate these (`python scripts/paper.py evaluate`), or ship without --report")
     return {"report": str(report), "device": data["device"], "num_envs": data["budget"]["num_envs"],
@@ -100,36 +97,33 @@ def _in_repo(path: Path) -> str:
     return str(path.resolve().relative_to(repo)) if path.resolve().is_relative_to(repo) else str(path)
 
 
-def record(root: Path, runs: dict[str, Path], role: str, shipped: Path, report: Path | None) -> dict:
+def record(role: str, run: Path, checkpoint: Path, digest: str, shipped: Path, evaluation: dict | None,
+           verdict: dict | None) -> dict:
     """What a shipped file's .json says: its source, how it was trained, its curves and its evaluation."""
-    run = runs[role]
-    progress, checkpoint = ledger.read_progress(run), ledger.newest_checkpoint(run)
+    progress = ledger.read_progress(run)
     chunks = progress["chunks"]
     task = json.loads((run / "task.json").read_text())
     num_envs = json.loads((run / "summary.json").read_text())["num_envs"]  # task.json's None: the device's default
-    steps = task["ppo"]["num_steps_per_env"] * num_envs
     done = progress["done"]
     before = _git("log", "-1", "--format=%h", "--", str(shipped)) if shipped.is_file() else None
     replaces = f"git show {before}:{_in_repo(shipped)}" if before else None
+    # the commit that wrote the checkpoint, not a later park's that took it out of the tree
+    source_commit = _git("log", "-1", "--diff-filter=AM", "--format=%h", "--", str(checkpoint))
     note = shipped.with_suffix(".json")
-    if shipped.is_file() and _sha256(shipped) == _sha256(checkpoint) and note.is_file():  # shipped again, the same
-        replaces = json.loads(note.read_text()).get("replaces")  # file: what it replaced the first time
+    if shipped.is_file() and file_digest(shipped) == digest and note.is_file():  # shipped again, the same file:
+        replaces = json.loads(note.read_text()).get("replaces")  # what it replaced the first time
     return {
-        "file": _in_repo(shipped), "stage": STAGES[role],
-        "source": str(checkpoint), "sha256": _sha256(checkpoint),
-        "source_commit": _git("log", "-1", "--format=%h", "--", str(run)),
-        "replaces": replaces,
+        "file": _in_repo(shipped), "stage": STAGES[role], "source": str(checkpoint), "digest": digest,
+        "source_commit": source_commit, "replaces": replaces,
         "reward_weights": task["reward_weights"], "seed": task["seed"], "num_envs": num_envs,
         "iterations": done, "target": progress["target"], "first_iteration": progress["first"],
-        "env_steps": done * steps, "devices": sorted({c["device_name"] for c in chunks}),
-        "dates": sorted({c["date"] for c in chunks}),
+        "env_steps": done * task["ppo"]["num_steps_per_env"] * num_envs,
+        "devices": sorted({c["device_name"] for c in chunks}), "dates": sorted({c["date"] for c in chunks}),
         "training_wall_time_s": round(sum(c["wall_time_s"] or 0.0 for c in chunks), 1),
         "command": "python scripts/train.py " + " ".join(progress["args"]),
         "chunks": chunks,
         "curves": _curves(run), "curves_file": str(run / "curves.csv"),
-        "victim_verdict": ledger.read_campaign(root).get("victim") if role == "victim" else None,
-        "evaluation": _evaluation(report, row, checkpoint, ledger.newest_checkpoint(runs["adversary"]))
-        if (row := {"victim": "baseline", "finetuned": "ours"}.get(role)) else None,
+        "victim_verdict": verdict, "evaluation": evaluation,
     }
 
 
@@ -141,14 +135,20 @@ def ship(root: str | Path, report: str | Path | None = None, dest: Path | None =
     if report is not None and not report.is_file():
         raise UserError(f"--report {report} is no file: give a Table V report's results.json (paper.py evaluate)")
     runs = shipped_runs(root)
+    checkpoints = {role: ledger.newest_checkpoint(run) for role, run in runs.items()}
+    shipping = {role: (path, file_digest(path)) for role, path in checkpoints.items()}
+    data = json.loads(report.read_text()) if report is not None else None
+    verdict = ledger.read_campaign(root)["victim"]  # shipped_runs checked it
     shipped = {role: SHIPPED[role] if dest is None else Path(dest) / SHIPPED[role].name for role in runs}
-    records = {role: record(root, runs, role, shipped[role], report) for role in runs}  # every check before a write
+    records = {role: record(role, runs[role], *shipping[role], shipped[role],
+                            _evaluation(report, data, EVALUATED.get(role), shipping, role),
+                            verdict if role == "victim" else None)
+               for role in runs}  # every check before the first write
     written = []
-    for role, run in runs.items():
+    for role, checkpoint in checkpoints.items():
         shipped[role].parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(ledger.newest_checkpoint(run), shipped[role])
+        shutil.copyfile(checkpoint, shipped[role])
         note = shipped[role].with_suffix(".json")
         note.write_text(json.dumps(records[role], indent=1) + "\n")
         written += [shipped[role], note]
     return written
-

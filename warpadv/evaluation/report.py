@@ -4,7 +4,6 @@ each victim, beside the paper's numbers (out/results.json, report.md and two plo
 from __future__ import annotations
 
 import fcntl
-import hashlib
 import json
 import os
 import time
@@ -18,7 +17,7 @@ from matplotlib.figure import Figure
 from ..attacks.envs import fitted_adversary
 from ..errors import UserError
 from ..kernels.terminations import TERMINATION_TERMS
-from ..policies.checkpoint import load_checkpoint
+from ..policies.checkpoint import file_digest, load_checkpoint
 from ..policies.export import export_policy
 from ..policies.victim import VictimFile, check_victim
 from ..policies.victim_spec import resolve_spec
@@ -215,10 +214,6 @@ def _sim_runs(name: str, path: str | Path, victim: VictimFile, adversary: str | 
     return runs
 
 
-def _digest(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
-
-
 def _saved(out: Path, settings: dict) -> dict:
     """out/results.json as a resumed report reads it ({} where there is none). Refuses, in one line, one that it
     cannot go on with: unreadable, written by a report that recorded no settings, or of other settings (budget,
@@ -263,8 +258,8 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
         for checked in victims.values():
             fitted_adversary(adversary, checked, data)
     settings = {"budget": asdict(b), "device": device, "victim_spec": resolve_spec(victim_spec).name,
-                "adversary": _digest(adversary) if adversary is not None else None}
-    digests = {name: _digest(path) for name, path in policies.items()}
+                "adversary": file_digest(adversary) if adversary is not None else None}
+    digests = {name: file_digest(path) for name, path in policies.items()}
     saved = (_saved(out, settings) if resume else {}) or {"results": {}, "digests": {}, "policies": {}}
     kept = {n: m for n, m in saved["results"].items() if n in digests and saved["digests"].get(n) == digests[n]}
     # in the order first evaluated; the policies not named now are filled in from the file by each save

@@ -13,11 +13,17 @@ normalizers inside the models.
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import torch
 
 from ..errors import UserError
+
+
+def file_digest(path: str | Path) -> str:
+    """A policy file's identity where reports and records name it: the first 16 hex digits of its sha-256."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
 def require_checkpoint(path: str | Path, what: str) -> Path:
