@@ -56,7 +56,7 @@ done
   || bad "DEADLINE_S=$DEADLINE_S is not a whole number of seconds from 120 on (each stage keeps a margin of up to 60 s): set it like DEADLINE_S=560, or unset it"
 [ -z "${PAPER_MIN:-}" ] || [[ $PAPER_MIN =~ ^[0-9]*\.?[0-9]+$ && $PAPER_MIN =~ [1-9] ]] || bad "PAPER_MIN=$PAPER_MIN is not a number of minutes above 0: set it like PAPER_MIN=8, or unset it for the call's deadline"
 for r in ${ROWS:-}; do
-  [[ $r =~ ^(table[45]|memory):[a-z0-9_]+:[1-9][0-9]*(:results/campaign[A-Za-z0-9_-]*)?$ ]] \
+  [[ $r =~ ^(table[45]|memory|share):[a-z0-9_]+:[1-9][0-9]*(:results/campaign[A-Za-z0-9_-]*)?$ ]] \
     || bad "ROWS entry '$r' is not table:row:seed[:root]: write it like table5:baseline:1 or table4:full:2:results/campaign-tuned"
 done
 case ${EVAL_SET:-stage1} in stage1|table5) ;; *) bad "EVAL_SET=$EVAL_SET is neither stage1 nor table5: set one, or unset it for stage1" ;; esac

@@ -3,6 +3,7 @@
     python scripts/paper.py table5 ROW [--stage all|attack|finetune] [--root DIR] [--reward-weights paper|tuned] [task flags...]
     python scripts/paper.py table4 ROW [--root DIR] [--reward-weights paper|tuned] [task flags...]
     python scripts/paper.py memory ROW [--root DIR] [--reward-weights paper|tuned] [task flags...]
+    python scripts/paper.py share ROW [--stage all|finetune] [--root DIR] [--reward-weights paper|tuned] [task flags...]
     python scripts/paper.py fig2 [LOGDIR...] [--root DIR] [--table table4|memory] [--metric TAG] [--out fig2.png]
     python scripts/paper.py status [--root DIR]      # the campaign's ledger: every run, and ROOT/ledger.json
     python scripts/paper.py results [--root DIR]     # Table IV from the adversaries' curves, mean ± std over seeds
@@ -21,7 +22,9 @@
 table5 rows: baseline (Stage I), shi, no_privileged, no_rnd, no_stochastic, ours. table4 rows
 (force-only adversaries): full, no_air_time, no_thigh_shank_contact, no_contact_forces, and Fig. 2's
 no_privileged and no_rnd. memory rows (issue 16, force-only): mlp_full, mlp_no_air_time, gru_full,
-gru_no_air_time, history_no_air_time. Task flags (--num-envs, --iterations, --device, --seed, --victim,
+gru_no_air_time, history_no_air_time. share rows (beyond the paper: Ours' finetune with part of the envs
+attacked, Ours' adversary): ours_half (50%), ours_5pct (5%, Shi's share); Table V's report evaluates them too.
+Task flags (--num-envs, --iterations, --device, --seed, --victim,
 ...) go to every stage the command trains; each seed trains in its own folder. A root's first command
 records its reward set (default paper, Table II) and every later stage of it inherits that set.
 park and unpark stage their changes for the commit that follows: a parked checkpoint lives in git history,
@@ -45,7 +48,7 @@ from warpadv.campaign import chunks, evaluation, experiments, ledger, parking, r
 from warpadv.errors import UserError, run_cli
 from warpadv.evaluation.budget import Budget
 
-USAGE = ("usage: paper.py {table5,table4,memory} ROW [--stage all|attack|finetune] [--root DIR] "
+USAGE = ("usage: paper.py {table5,table4,memory,share} ROW [--stage all|attack|finetune] [--root DIR] "
          "[--reward-weights paper|tuned] [flags] | paper.py fig2 ... | paper.py status | paper.py results | "
          "paper.py victim ... | paper.py park|unpark --keep ... | paper.py unpack CALL_DIR | "
          "paper.py evaluate --out DIR | paper.py kernel-cache | paper.py ship")
@@ -123,9 +126,10 @@ def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Bu
     from warpadv.evaluation.report import report as write_report  # here: torch and warp load for this command only
     from warpadv.learning.train import resolve_device
 
-    table5 = experiments.TABLES["table5"]
-    if unknown := [r for r in rows if r not in table5]:
-        raise UserError(f"evaluate --rows: no Table V row {', '.join(unknown)}; choose from {', '.join(table5)}")
+    known = evaluation.report_rows()
+    if unknown := [r for r in rows if r not in known]:
+        raise UserError(f"evaluate --rows: no Table V or share row {', '.join(unknown)}; choose from "
+                        f"{', '.join(known)}")
     policies, adversary, left_out = evaluation.table5_evaluation(_campaign_root(root), unfinished)
     policies = {row: path for row, path in policies.items() if not rows or row in rows}
     if adversary is None:

@@ -9,17 +9,25 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from . import ledger
-from .experiments import TABLES, VICTIM_SEED
+from .experiments import TABLES, VICTIM_SEED, Row
+
+REPORT_TABLES = ("table5", "share")
+"""The tables whose policies Table V's report evaluates: the paper's rows, then the attacked share's (beyond it)."""
+
+
+def report_rows() -> dict[str, Row]:
+    """Every row Table V's report may evaluate, the paper's first: {name: Row} (names are unique across them)."""
+    return {name: r for table in REPORT_TABLES for name, r in TABLES[table].items()}
 
 
 def table5_policies(root: str | Path, seed: int = VICTIM_SEED) -> list[dict]:
     """Table V's policies trained so far under root, in the paper's order: Baseline (Stage I) and each row's
-    finetune, as {"row", "label", "checkpoint" (its newest), "finished"}; with the adversary of Ours (the
-    attacks Table V's policies face) as {"row": "adversary", ...} last, where it exists. A parked one's "parked" is
-    the commit that holds it (None where it is in the tree)."""
+    finetune, then the share rows' finetunes (beyond the paper), as {"row", "label", "checkpoint" (its newest),
+    "finished"}; with the adversary of Ours (the attacks Table V's policies face) as {"row": "adversary", ...} last,
+    where it exists. A parked one's "parked" is the commit that holds it (None where it is in the tree)."""
     runs = {(e["run"], e["seed"]): e for e in ledger.ledger(root)}
     wanted = [(name, r.label, "stage1" if r.adversary is None else f"finetune/{name}")
-              for name, r in TABLES["table5"].items()]
+              for name, r in report_rows().items()]
     wanted.append(("adversary", "Ours' adversary", f"adversary/{TABLES['table5']['ours'].adversary}"))
     return [{"row": name, "label": label, "checkpoint": Path(root) / e["checkpoint"], "finished": e["finished"],
              "parked": e["parked"]} for name, label, run in wanted if (e := runs.get((run, seed))) and e["checkpoint"]]

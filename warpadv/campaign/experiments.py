@@ -1,5 +1,5 @@
 """The paper's experiments as data: every row of Table V, Table IV and Fig. 2 is the task flags of
-its stages, run by `scripts/paper.py`.
+its stages, run by `scripts/paper.py`; so are the rows beyond the paper (memory, share).
 
 A campaign lives under one root (default logs/paper), one folder per stage and seed: Stage I in
 ROOT/stage1/seed<S>, each adversary in ROOT/adversary/<name>/seed<S>, each finetune in
@@ -94,6 +94,13 @@ TABLES: dict[str, dict[str, Row]] = {
         "gru_full": Row("GRU w/ total Privileged Info.", "force_gru_full"),
         "gru_no_air_time": Row("GRU w/o feet airtime", "force_gru_no_air_time"),
         "history_no_air_time": Row(f"{MEMORY_HISTORY} w/o feet airtime", "force_history_no_air_time"),
+    },
+    # Beyond the paper, which does not say what share of the envs its own Stage III attacks: Ours' finetune (its
+    # adversary, stochastic termination) with part of the envs clean, beside table5's ours (all attacked) and shi (5%,
+    # hard terminations). Row names are finetune folders, so they differ from table5's.
+    "share": {
+        "ours_half": Row("Ours, half the envs attacked", "full", ("--attack.attacked-fraction", "0.5")),
+        "ours_5pct": Row("Ours, 5% of the envs attacked (Shi's share)", "full", ("--attack.attacked-fraction", "0.05")),
     },
 }
 FIG2_ROWS = ("full", "no_privileged", "no_rnd")
