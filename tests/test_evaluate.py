@@ -365,7 +365,7 @@ def test_two_resumed_reports_into_one_folder_keep_each_others_policies(victim, t
     assert saved["complete"] and saved["finished"] == ["mine", "other"]
     assert set(saved["results"]["other"]) == set(saved["results"]["mine"])
     paper = _load_script("paper")
-    with pytest.raises(UserError, match="no Table V row nope; choose from baseline, "):
+    with pytest.raises(UserError, match="no Table V or share row nope; choose from baseline, .*, ours_half"):
         paper.evaluate(out=str(tmp_path / "refused"), root=str(tmp_path), rows=("ours", "nope"))
     assert not (tmp_path / "refused").exists()
 
