@@ -49,7 +49,7 @@
 set -uo pipefail
 # Bad knobs stop here, in one line, before the kit or a compile is spent on them.
 bad() { echo "gpu_session.sh: $1" >&2; exit 2; }
-for knob in FIRST_PAPER_S SBS_ITERS ENV_DIV ROWS_AT_ONCE; do
+for knob in FIRST_PAPER_S SBS_ITERS ENV_DIV ROWS_AT_ONCE ROW_MARGIN_S; do
   v=${!knob:-}; [ -z "$v" ] || [[ $v =~ ^[1-9][0-9]*$ ]] || bad "$knob=$v is not a whole number above 0: set it to seconds (or a count), or unset it"
 done
 [ -z "${DEADLINE_S:-}" ] || { [[ $DEADLINE_S =~ ^[1-9][0-9]*$ ]] && (( DEADLINE_S >= 120 )); } \
@@ -166,16 +166,20 @@ PY
         >> "$L/gpu_load.txt" 2>&1 & monitor=$!
     fi
     # ROWS_AT_ONCE rows train at a time, the next one starting as one ends, each for what the deadline leaves at its
-    # start less startup and one chunk's slack (PAPER_MIN only shortens it): no row is killed by the call's timeout
-    # before its last chunk is recorded, and a row with less than a minute of it left waits for the next call
+    # start less ROW_MARGIN_S (PAPER_MIN only shortens it): no row is killed by the call's timeout before its last
+    # chunk is recorded, and a row with less than a minute of it left waits for the next call. The margin, measured
+    # on an H100 on 2026-12-24 with the kernel cache and two rows at once: 45 s from Python's start to training's,
+    # then up to one 25-iteration chunk past the limit (about 17 s of Stage II) and the save, all within the timeout's
+    # 20 s before the deadline: 90 s (it was 150, a minute of training lost a call).
+    margin=${ROW_MARGIN_S:-90}
     rows=(); for r in ${ROWS:-table5:baseline:1}; do
       while :; do
         alive=(); for pid in "${rows[@]}"; do kill -0 "$pid" 2> /dev/null && alive+=("$pid"); done
         (( ${#alive[@]} < ${ROWS_AT_ONCE:-2} )) && break
         wait -n "${alive[@]}"
       done
-      if (( $(left) < 210 )); then echo "$r: $(left) s to the deadline, not started: it waits for the next call"; continue; fi
-      minutes=$(python3 -c "print(min(($(left) - 150) / 60, ${PAPER_MIN:-1e9}))")
+      if (( $(left) < margin + 60 )); then echo "$r: $(left) s to the deadline, not started: it waits for the next call"; continue; fi
+      minutes=$(python3 -c "print(min(($(left) - $margin) / 60, ${PAPER_MIN:-1e9}))")
       IFS=: read -r table row seed root <<< "$r"; root=${root:-$ROOT}; stamp=$(date -u +%Y-%m-%dT%H%M%S)
       log=$L/$(basename "$root")_${table}_${row}_${seed}_$stamp.log  # a call's second paper stage keeps the first's log
       echo "$log $root/console/${stamp}_${table}_${row}_$seed.log.gz" >> "$W/console_logs"

@@ -260,11 +260,12 @@ def test_a_finetune_in_chunks_runs_its_length_after_the_victims_iterations(root:
     assert (progress["first"], progress["done"], progress["finished"]) == (start, 5, True)
 
 
-@pytest.mark.parametrize("attack_min, finetune_limit", [(3.0, 2.0), (4.8, None)])
+@pytest.mark.parametrize("attack_min, finetune_limit", [(3.0, 1.5), (4.2, None), (4.8, None)])
 def test_a_rows_time_limit_bounds_its_stages_together(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                       attack_min: float, finetune_limit: float | None) -> None:
-    """An adversary that finishes inside the row's --time-limit-min leaves its finetune the rest (so a device
-    call's timeout never kills the finetune before its chunk is recorded), and none worth a start: the next call."""
+    """An adversary that finishes inside the row's --time-limit-min leaves its finetune the rest less the finetune's
+    setup (so a device call's timeout never kills the finetune before its chunk is recorded), and none worth a start:
+    the next call."""
     clock, trained = [100.0], []
 
     def train_stage(args: list[str]) -> dict:

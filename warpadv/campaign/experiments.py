@@ -209,6 +209,9 @@ def _has(flags: Sequence[str], name: str) -> bool:
 
 MIN_STAGE_MIN = 0.5
 """The fewest minutes of a row's --time-limit-min worth starting its next stage for (setup and one chunk)."""
+STAGE_SETUP_MIN = 0.5
+"""What a row's later stage spends before its own --time-limit-min starts counting (env build and runner: 11-27 s a
+finetune on an H100, two rows at once, 2026-12-22 and 24), taken from what the earlier stages left of the row's."""
 
 
 def _time_limit_at(flags: Sequence[str]) -> list[tuple[int, int]]:
@@ -341,8 +344,8 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
     unless it has finished already, then its finetune; a stage cut short by --time-limit-min resumes
     where it stopped on the next call, and a finished one named by --stage (or Stage I) is extended to a
     larger --iterations (pass 2). Flags go to every stage trained, but --time-limit-min bounds the row: a later
-    stage trains for what the earlier ones left of it. `rewards` (--reward-weights) must match the root's set,
-    which its first command records."""
+    stage trains for what the earlier ones left of it, less its setup. `rewards` (--reward-weights) must match the
+    root's set, which its first command records."""
     r, root, seed = row(table, name), Path(root), seed_of(flags)
     if _has(flags, "--reward-weights"):
         raise UserError("pass --reward-weights before the task flags, as paper.py's own option: the root records it")
@@ -362,7 +365,7 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
     for s in stages:
         stage_flags = flags
         if limit is not None and summaries:  # --time-limit-min bounds the row: a later stage gets what is left
-            left = limit - (time.monotonic() - started) / 60
+            left = limit - (time.monotonic() - started) / 60 - STAGE_SETUP_MIN
             if left < MIN_STAGE_MIN:
                 print(f"{table} {name}: {max(left, 0):.1f} of --time-limit-min {limit:g} left; "
                       f"its {s} waits for the next call")
