@@ -28,11 +28,10 @@ from warpadv.tasks import AttackTask, FinetuneTask
 
 from test_adversarial import quiet_cfg
 from test_evaluate import _load_script
+from test_experiments import SMOKE
 
 ROOT = Path(__file__).resolve().parent.parent
 SMALL = dict(device="cpu", num_envs=2, iterations=1, force_only=True)
-SMOKE = ("--device", "cpu", "--num-envs", "2", "--iterations", "1", "--ppo.num-steps-per-env", "4",
-         "--ppo.num-learning-epochs", "1", "--ppo.num-mini-batches", "1")
 BLOCKS = tuple(PRIVILEGED_BLOCKS)
 
 

@@ -11,8 +11,8 @@ import pytest
 from warpadv.campaign import evaluation, experiments
 from warpadv.errors import UserError
 
-SMOKE = ("--device", "cpu", "--num-envs", "4", "--iterations", "1", "--ppo.num-steps-per-env", "4",
-         "--ppo.num-learning-epochs", "1", "--ppo.num-mini-batches", "1")
+from test_experiments import SMOKE
+
 SHARES = {"ours_half": 0.5, "ours_5pct": 0.05}
 
 
@@ -20,13 +20,17 @@ SHARES = {"ours_half": 0.5, "ours_5pct": 0.05}
 def campaign(tmp_path_factory) -> tuple[Path, dict[str, list[dict]]]:
     root = tmp_path_factory.mktemp("share")
     experiments.run("table5", "baseline", root=root, flags=SMOKE)
-    ours = experiments.run("table5", "ours", "attack", root, SMOKE)
-    return root, {"ours": ours, **{name: experiments.run("share", name, root=root, flags=SMOKE) for name in SHARES}}
+    experiments.run("table5", "ours", "attack", root, SMOKE)
+    return root, {name: experiments.run("share", name, root=root, flags=SMOKE) for name in SHARES}
+
+
+def _ours_adversary(root: Path) -> str:
+    return json.loads((experiments.adversary_dir(root, "full") / "summary.json").read_text())["checkpoint"]
 
 
 def test_share_rows_finetune_against_ours_adversary_with_their_share(campaign) -> None:
     root, runs = campaign
-    adversary = json.loads((experiments.adversary_dir(root, "full") / "summary.json").read_text())["checkpoint"]
+    adversary = _ours_adversary(root)
     for name, share in SHARES.items():
         [finetune] = runs[name]  # the adversary is Ours', finished already: no second Stage II
         assert finetune["task"] == "finetune" and finetune["termination_mode"] == "stochastic"
@@ -38,8 +42,7 @@ def test_the_report_evaluates_share_rows_after_the_papers(campaign) -> None:
     root, _ = campaign
     policies, adversary, _ = evaluation.table5_evaluation(root, unfinished=True)
     assert list(policies) == ["baseline", "ours_half", "ours_5pct"]  # Ours' own finetune is not trained here
-    assert adversary == Path(json.loads((experiments.adversary_dir(root, "full") / "summary.json").read_text())
-                             ["checkpoint"])
+    assert adversary == Path(_ours_adversary(root))
     assert list(evaluation.report_rows())[-2:] == list(SHARES)
 
 
