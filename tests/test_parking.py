@@ -137,9 +137,10 @@ def test_paper_py_park_prints_the_tree_a_call_carries_and_needs_keep(campaign: P
     done = subprocess.run([*cli, "park", "--root", "camp", "--keep", "table5:ours:1"], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     mib = parking.travelling_mib(Path.cwd())
+    part = int(63 - mib)  # 1 MiB of a call's 64 to spare
     assert done.stdout.splitlines() == ["parked adversary/shi/seed1/model_3.pt",
                                         f"staged: commit it. The tree a device call carries is {mib:.1f} MiB: kit "
-                                        f"parts of {int(60 - mib)} MiB fit beside it (KIT_PART={int(60 - mib)}M "
+                                        f"parts of {part} MiB fit beside it (KIT_PART={part}M "
                                         "../shared/gpu-kit/make-kit.sh)"]
 
 

@@ -21,8 +21,9 @@ from ..errors import UserError
 
 PARKED = "parked.json"
 """ROOT/parked.json: each parked checkpoint's path (relative to the root) -> its blob, commit, bytes and date."""
-CALL_CARRY_MIB = 60
-"""What one device call may carry, tree and kit part together, with 4 MiB of the 64 to spare."""
+CALL_CARRY_MIB = 63
+"""What one device call may carry, tree and kit part together, with 1 MiB of the 64 to spare (calls of 63.7 MiB
+went through on 2026-12-24, FINDINGS 36)."""
 
 
 def _git(root: Path, *args: str, text: bool = True) -> str | bytes:
