@@ -2,8 +2,8 @@
 # What each GPU call runs, by stage: bash benchmarks/gpu_session.sh STAGE...   (the campaign: results/campaign/README.md)
 # Everything returned goes to $OUT (at most 8 files of 16 MB); work dirs live in /tmp/gpu on the device machine.
 # A fresh machine's calls, back to back (it goes back after 30 s idle), the kit from ../shared/gpu-kit/make-kit.sh
-# with KIT_PART = 63 MiB less the tracked tree (`git ls-files -z | xargs -0 du -cm | tail -1`), since one call carries
-# at most 64 MiB and the committed campaign checkpoints grow the tree (21M parts: 9 calls beside 42.7 MiB of tree);
+# with KIT_PART = 63 MiB less the tree a call carries (`parking.CALL_CARRY_MIB`; park prints both), since one call
+# carries at most 64 MiB and the committed campaign checkpoints grow the tree (`du -cm` rounds each file up: too high);
 # `python scripts/paper.py park --root ROOT --keep $ROWS` (then commit) takes the finished checkpoints those rows do
 # not train on out of the tree, and prints the tree and the kit part that fits beside it:
 #   1. carry .devkit/kit.tar.part00 and .devkit/ppo_whl: move the part to /tmp/kit, pip install ppo_whl into
