@@ -22,16 +22,18 @@
 table5 rows: baseline (Stage I), shi, no_privileged, no_rnd, no_stochastic, ours. table4 rows
 (force-only adversaries): full, no_air_time, no_thigh_shank_contact, no_contact_forces, and Fig. 2's
 no_privileged and no_rnd. memory rows (issue 16, force-only): mlp_full, mlp_no_air_time, gru_full,
-gru_no_air_time, history_no_air_time. share rows (beyond the paper: Ours' finetune with part of the envs
-attacked, Ours' adversary): ours_half (50%), ours_5pct (5%, Shi's share); Table V's report evaluates them too.
+gru_no_air_time, history_no_air_time. share rows (beyond the paper: a finetune of Ours' family with part of the
+envs attacked, its table5 row's adversary): ours_half (50%), ours_5pct (5%, Shi's share), and at 50%
+no_stochastic_half, no_privileged_half, no_rnd_half; Table V's report evaluates them too.
 Task flags (--num-envs, --iterations, --device, --seed, --victim,
 ...) go to every stage the command trains; each seed trains in its own folder. A root's first command
 records its reward set (default paper, Table II) and every later stage of it inherits that set.
 park and unpark stage their changes for the commit that follows: a parked checkpoint lives in git history,
 recorded in ROOT/parked.json, and a row that needs it unparks it first. --keep takes rows (table5:ours:1:
 what its stages train on) and folders under the root (finetune: every finetune).
-kernel-cache trains every row for one iteration on the CPU and compiles each Warp module it loads for the H100's
-sm_90 too: carry the tgz with the last kit part, and a fresh device machine loads what it would compile.
+kernel-cache trains every row for one iteration on the CPU (but one that loads an earlier row's modules: the share
+rows, as their table5 rows) and compiles each Warp module it loads for the H100's sm_90 too: carry the tgz with the
+last kit part, and a fresh device machine loads what it would compile.
 fig2 without log dirs plots the rows of --table (default table4, Fig. 2's) found under --root, in
 Table IV's count per step.
 """

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import pytest
 import warp as wp
 
-from warpadv.campaign import kernel_cache
+from warpadv.campaign import experiments, kernel_cache
 
 
 @wp.kernel(module="unique")
@@ -114,3 +114,19 @@ def test_pack_holds_the_recorded_variants_as_the_device_unpacks_them(cache: Path
     with tarfile.open(out) as tar:  # no CPU object, no source: a GPU needs the binary and its metadata
         assert sorted(tar.getnames()) == [f"warp/{wp.__version__}/{name}/{name}.meta",
                                           f"warp/{wp.__version__}/{name}/{name}.sm90.cubin"]
+
+
+def test_rows_that_load_an_earlier_rows_modules_are_trained_once():
+    """A share row loads its table5 row's modules (the attacked share is a torch mask), and the memory MLP rows are
+    table4's: the cache trains each module set once."""
+    trained, skipped = kernel_cache.workload_rows(("table5", "table4", "memory", "share"))
+    assert skipped == {("memory", "mlp_full"): ("table4", "full"),
+                       ("memory", "mlp_no_air_time"): ("table4", "no_air_time"),
+                       ("share", "ours_half"): ("table5", "ours"), ("share", "ours_5pct"): ("table5", "ours"),
+                       ("share", "no_stochastic_half"): ("table5", "no_stochastic"),
+                       ("share", "no_privileged_half"): ("table5", "no_privileged"),
+                       ("share", "no_rnd_half"): ("table5", "no_rnd")}
+    assert len(trained) + len(skipped) == sum(len(experiments.TABLES[t]) for t in experiments.TABLES)
+    trained, skipped = kernel_cache.workload_rows(("share",))  # alone, they train: 5% as half
+    assert [name for _, name in trained] == ["ours_half", "no_stochastic_half", "no_privileged_half", "no_rnd_half"]
+    assert skipped == {("share", "ours_5pct"): ("share", "ours_half")}

@@ -97,10 +97,17 @@ TABLES: dict[str, dict[str, Row]] = {
     },
     # Beyond the paper, which does not say what share of the envs its own Stage III attacks: Ours' finetune (its
     # adversary, stochastic termination) with part of the envs clean, beside table5's ours (all attacked) and shi (5%,
-    # hard terminations). Row names are finetune folders, so they differ from table5's.
+    # hard terminations). Ours' family lost the clean task with every env attacked and Ours kept it with half
+    # (FINDINGS 37): the rest of the family finetunes at half too, each as its table5 row (ours_half is Ours itself).
+    # Row names are finetune folders, so they differ from table5's.
     "share": {
         "ours_half": Row("Ours, half the envs attacked", "full", ("--attack.attacked-fraction", "0.5")),
         "ours_5pct": Row("Ours, 5% of the envs attacked (Shi's share)", "full", ("--attack.attacked-fraction", "0.05")),
+        "no_stochastic_half": Row("Ours w/o Stochastic Termination, half the envs attacked", "full",
+                                  ("--env.terminations.no-stochastic", "--attack.attacked-fraction", "0.5")),
+        "no_privileged_half": Row("Ours w/o Privileged Info., half the envs attacked", "no_privileged",
+                                  ("--attack.attacked-fraction", "0.5")),
+        "no_rnd_half": Row("Ours w/o RND, half the envs attacked", "no_rnd", ("--attack.attacked-fraction", "0.5")),
     },
 }
 FIG2_ROWS = ("full", "no_privileged", "no_rnd")

@@ -33,6 +33,8 @@ DEVICE_ARCHS = (90,)
 WORKLOAD_FLAGS = ("--device", "cpu", "--num-envs", "2", "--iterations", "1")
 """Each row's stages as the recording trains them: every module loads in the first iteration, and the env count
 changes one broadphase kernel alone (specialised on per-world model arrays), which the GPU then compiles (1 s)."""
+MODULE_NEUTRAL_FLAGS = ("--attack.attacked-fraction",)
+"""Row flags (each with a value) that load no other module: the attacked envs are a torch mask."""
 
 
 @dataclass
@@ -133,11 +135,42 @@ def pack(builds: CudaBuilds, out: str | Path, cache_dir: str | Path | None = Non
     return len(files)
 
 
+def _module_key(row) -> tuple:
+    """What decides the modules a row's stages load: its adversary and finetune flags, less MODULE_NEUTRAL_FLAGS."""
+    if row.finetune is None:
+        return row.adversary, None
+    flags, kept, i = row.finetune, [], 0
+    while i < len(flags):
+        name = flags[i].partition("=")[0]
+        if name in MODULE_NEUTRAL_FLAGS:
+            i += 1 if "=" in flags[i] else 2
+            continue
+        kept.append(flags[i])
+        i += 1
+    return row.adversary, tuple(kept)
+
+
+def workload_rows(tables: Sequence[str]) -> tuple[list[tuple[str, str]], dict[tuple[str, str], tuple[str, str]]]:
+    """The (table, row) pairs `build` trains, in the tables' order, and each row it leaves out -> the one before it
+    whose stages load the same modules (the share rows: their table5 row's, or each other's)."""
+    from . import experiments
+
+    trained, skipped, first = [], {}, {}
+    for t in tables:
+        for name, r in experiments.TABLES[t].items():
+            if (same := first.setdefault(_module_key(r), (t, name))) != (t, name):
+                skipped[(t, name)] = same
+            else:
+                trained.append((t, name))
+    return trained, skipped
+
+
 def build(out: str | Path = ".warpcache.tgz", tables: Sequence[str] = (), archs: tuple[int, ...] = DEVICE_ARCHS
           ) -> CudaBuilds:
-    """Train every row of the tables (default all) for one iteration at 2 envs on the CPU, in a scratch root, and
-    run a tiny evaluation report, recording each module's CUDA build; then pack the cache into `out`. The runs'
-    console is dropped with the scratch root: one line a row on stderr says how far it is."""
+    """Train every row of the tables (default all) for one iteration at 2 envs on the CPU, in a scratch root, but
+    those whose modules a row before them loaded (`workload_rows`), and run a tiny evaluation report, recording each
+    module's CUDA build; then pack the cache into `out`. The runs' console is dropped with the scratch root: one
+    line a row on stderr says how far it is."""
     from ..evaluation.budget import TINY
     from ..evaluation.report import report
     from ..policies.frozen import SHIPPED
@@ -149,10 +182,14 @@ def build(out: str | Path = ".warpcache.tgz", tables: Sequence[str] = (), archs:
     if not Path(out).resolve().parent.is_dir():
         raise UserError(f"kernel-cache --out {out}: its folder does not exist; give a path in an existing folder")
     start = time.perf_counter()
+    rows, skipped = workload_rows(tables)
+    if skipped:
+        print("left out, their modules loaded by an earlier row: " + ", ".join(
+            f"{t} {name} ({' '.join(same)})" for (t, name), same in skipped.items()), file=sys.stderr)
     with tempfile.TemporaryDirectory() as scratch, record_cuda_builds(archs) as builds:
         jobs = [(f"{t} {name}", lambda t=t, name=name: experiments.run(t, name, root=Path(scratch) / "campaign",
                                                                        flags=WORKLOAD_FLAGS))
-                for t in tables for name in experiments.TABLES[t]]
+                for t, name in rows]
         # the evaluation's envs (pushes, stairs, tracking) against the shipped policies
         jobs.append(("report", lambda: report(
             {"walker": SHIPPED["victim"]}, Path(scratch) / "report", adversary=SHIPPED["adversary"],
