@@ -132,8 +132,7 @@ def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Bu
     if unknown := [r for r in rows if r not in known]:
         raise UserError(f"evaluate --rows: no Table V or share row {', '.join(unknown)}; choose from "
                         f"{', '.join(known)}")
-    policies, adversary, left_out = evaluation.table5_evaluation(_campaign_root(root), unfinished)
-    policies = {row: path for row, path in policies.items() if not rows or row in rows}
+    policies, adversary, left_out = evaluation.table5_evaluation(_campaign_root(root), unfinished, rows)
     if adversary is None:
         raise UserError(f"{left_out[0]}; nothing was evaluated")
     for line in left_out:

@@ -459,6 +459,8 @@ def test_table5_evaluation_takes_the_finished_policies_and_says_what_it_left_out
     assert "shi" not in policies and left_out == [
         f"shi is not finished ({ledger.newest_checkpoint(shi).name}): pass --unfinished to evaluate it"]
     assert list(evaluation.table5_evaluation(camp, unfinished=True)[0]) == list(experiments.TABLES["table5"])
+    policies, _, left_out = evaluation.table5_evaluation(camp, rows=("ours", "baseline"))
+    assert list(policies) == ["baseline", "ours"] and left_out == []  # --rows: shi's line is not theirs
     progress = json.loads((adversary.parent / "progress.json").read_text())
     (adversary.parent / "progress.json").write_text(json.dumps({**progress, "finished": False}))
     assert evaluation.table5_evaluation(camp)[1] is None  # an adversary that trains on: no report would resume

@@ -33,11 +33,12 @@ def table5_policies(root: str | Path, seed: int = VICTIM_SEED) -> list[dict]:
              "parked": e["parked"]} for name, label, run in wanted if (e := runs.get((run, seed))) and e["checkpoint"]]
 
 
-def table5_evaluation(root: str | Path, unfinished: bool = False) -> tuple[dict[str, Path], Path | None, list[str]]:
+def table5_evaluation(root: str | Path, unfinished: bool = False, rows: Sequence[str] = ()
+                      ) -> tuple[dict[str, Path], Path | None, list[str]]:
     """What Table V's report evaluates under root: {row: checkpoint} of its policies in the paper's order (the
-    finished ones, or every one trained so far with `unfinished`), Ours' adversary they face (None where it is
-    untrained, parked or, without `unfinished`, unfinished) and a line for each of them left out, saying what to
-    do."""
+    finished ones, or every one trained so far with `unfinished`; of `rows` only, where given), Ours' adversary
+    they face (None where it is untrained, parked or, without `unfinished`, unfinished) and a line for each of them
+    left out, saying what to do."""
     found, left_out = table5_policies(root), []
     adversary = next((p for p in found if p["row"] == "adversary"), None)
     if adversary is None:
@@ -50,7 +51,7 @@ def table5_evaluation(root: str | Path, unfinished: bool = False) -> tuple[dict[
                         "--unfinished")
     policies = {}
     for p in found:
-        if p["row"] == "adversary":
+        if p["row"] == "adversary" or rows and p["row"] not in rows:
             continue
         if p["parked"]:
             left_out.append(f"{p['row']} is parked in commit {p['parked'][:12]}: `paper.py unpark` it to evaluate it")
