@@ -221,15 +221,21 @@ STAGE_SETUP_MIN = 0.5
 finetune on an H100, two rows at once, 2026-12-22 and 24), taken from what the earlier stages left of the row's."""
 
 
-def _time_limit_at(flags: Sequence[str]) -> list[tuple[int, int]]:
-    """(index, width) of each --time-limit-min in flags, either spelling: width 2 for `name value`, 1 for `name=v`."""
-    return [(i, 1 if "=" in f else 2) for i, f in enumerate(flags)
-            if f.partition("=")[0].replace("_", "-") == "--time-limit-min"]
+def _flag_at(flags: Sequence[str], name: str) -> list[tuple[int, int]]:
+    """(index, width) of each `name` flag in flags, either spelling (tyro's - or _): width 2 for `name value`, 1 for
+    `name=v`."""
+    return [(i, 1 if "=" in f else 2) for i, f in enumerate(flags) if f.partition("=")[0].replace("_", "-") == name]
+
+
+def without_flag(flags: Sequence[str], name: str) -> list[str]:
+    """flags less every `name` flag (one that takes a value) and its value."""
+    dropped = {j for i, width in _flag_at(flags, name) for j in range(i, i + width)}
+    return [f for j, f in enumerate(flags) if j not in dropped]
 
 
 def _time_limit(flags: Sequence[str]) -> float | None:
     """The minutes of --time-limit-min in flags (the last one, as tyro takes it); None without one."""
-    if not (at := _time_limit_at(flags)):
+    if not (at := _flag_at(flags, "--time-limit-min")):
         return None
     i, width = at[-1]
     value = flags[i].partition("=")[2] if width == 1 else (flags[i + 1] if i + 1 < len(flags) else "")
@@ -242,8 +248,7 @@ def _time_limit(flags: Sequence[str]) -> float | None:
 
 def _with_time_limit(flags: Sequence[str], minutes: float) -> list[str]:
     """flags with every --time-limit-min replaced by one of `minutes`."""
-    dropped = {j for i, width in _time_limit_at(flags) for j in range(i, i + width)}
-    return [f for j, f in enumerate(flags) if j not in dropped] + ["--time-limit-min", f"{minutes:.3f}"]
+    return without_flag(flags, "--time-limit-min") + ["--time-limit-min", f"{minutes:.3f}"]
 
 
 def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "finetune"], root: Path,

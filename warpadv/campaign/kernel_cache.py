@@ -25,6 +25,7 @@ from pathlib import Path
 import warp as wp
 
 from ..errors import UserError
+from . import experiments
 
 CUDA_DEFAULT_BLOCK_DIM = 256
 """What a CUDA launch that names no block_dim gets (warp's `_resolve_launch_block_dim`)."""
@@ -139,22 +140,15 @@ def _module_key(row) -> tuple:
     """What decides the modules a row's stages load: its adversary and finetune flags, less MODULE_NEUTRAL_FLAGS."""
     if row.finetune is None:
         return row.adversary, None
-    flags, kept, i = row.finetune, [], 0
-    while i < len(flags):
-        name = flags[i].partition("=")[0]
-        if name in MODULE_NEUTRAL_FLAGS:
-            i += 1 if "=" in flags[i] else 2
-            continue
-        kept.append(flags[i])
-        i += 1
-    return row.adversary, tuple(kept)
+    flags = list(row.finetune)
+    for name in MODULE_NEUTRAL_FLAGS:
+        flags = experiments.without_flag(flags, name)
+    return row.adversary, tuple(flags)
 
 
 def workload_rows(tables: Sequence[str]) -> tuple[list[tuple[str, str]], dict[tuple[str, str], tuple[str, str]]]:
     """The (table, row) pairs `build` trains, in the tables' order, and each row it leaves out -> the one before it
     whose stages load the same modules (the share rows: their table5 row's, or each other's)."""
-    from . import experiments
-
     trained, skipped, first = [], {}, {}
     for t in tables:
         for name, r in experiments.TABLES[t].items():
@@ -174,7 +168,6 @@ def build(out: str | Path = ".warpcache.tgz", tables: Sequence[str] = (), archs:
     from ..evaluation.budget import TINY
     from ..evaluation.report import report
     from ..policies.frozen import SHIPPED
-    from . import experiments
 
     tables = tuple(tables) or tuple(experiments.TABLES)
     if unknown := [t for t in tables if t not in experiments.TABLES]:
