@@ -189,6 +189,31 @@ def test_a_plateau_sample_is_the_metrics_mean_over_every_step_of_its_chunk() -> 
     assert task._metric_history == pytest.approx([sum(first) / len(first), sum(second) / len(second)])
 
 
+def test_the_episode_metric_holds_while_no_episode_is_in_its_window() -> None:
+    """Stochastic terms fire without ending an episode; where none ends for long (a resumed chunk's synchronised
+    first episodes), terminations over a decayed episode count near zero would grow without bound."""
+    state = SimpleNamespace(terminated_by=torch.zeros(4, 2, dtype=torch.int32), nan_resets=torch.zeros(1),
+                            _decayed_counts=torch.zeros(2), _held_counts=torch.zeros(2),
+                            _decayed_count_per_step=torch.zeros(2), episode_termination_metric=torch.zeros(1),
+                            metric_sum=torch.zeros(1), metric_steps=torch.zeros(1))
+    no = torch.zeros(4, dtype=torch.bool)
+
+    def step(fired: list[int], done: list[int]) -> tuple[float, float]:
+        state.terminated_by.zero_()[fired, 0] = 1
+        ended = torch.zeros(4, dtype=torch.bool)
+        ended[done] = True
+        metric = float(Go2Env._log_terminations(state, no, ended, no)["/termination/episode_metric"])
+        return metric, float(state._decayed_counts[1])
+
+    assert step([0, 1], [0, 1, 2]) == pytest.approx((2 / 3, 3.0))
+    readings = [step([3], []) for _ in range(1000)]  # env 3's term fires every step, no episode ends
+    in_window = [m for m, episodes in readings if episodes >= 1.0]
+    assert 0 < len(in_window) < 1000 and in_window == sorted(in_window)  # firings pile up on the fading episodes
+    assert [m for m, episodes in readings if episodes < 1.0] == [in_window[-1]] * (1000 - len(in_window))
+    terminations, episodes = state._decayed_counts.tolist()
+    assert step([2], [2]) == pytest.approx(((0.99 * terminations + 1) / (0.99 * episodes + 1), 0.99 * episodes + 1))
+
+
 def test_attack_stops_on_a_plateau_of_the_termination_metric_and_finetune_never_does() -> None:
     task = AttackTask(plateau_window=100, plateau_tolerance=0.03, plateau_min_iterations=300)
     task.ppo.save_interval = 50  # two samples a window

@@ -433,7 +433,10 @@ class Go2Env(VecEnv):
         log["/env/nan_resets"] = bad.float().sum()
         self.nan_resets += log["/env/nan_resets"]
         d = self._decayed_counts.mul_(0.99).add_(torch.stack([fired.sum(), done.sum()]))  # terminations, episodes
-        log["/termination/episode_metric"] = self.episode_termination_metric.copy_(d[0] / d[1].clamp(min=1e-6)).clone()
+        # Held while the window has under one episode (a resumed chunk's synchronised first episodes, where
+        # stochastic terms fire without ending any): a ratio to a vanishing count is no metric.
+        metric = torch.where(d[1] >= 1.0, d[0] / d[1].clamp(min=1.0), self.episode_termination_metric)
+        log["/termination/episode_metric"] = self.episode_termination_metric.copy_(metric).clone()
         held = hold_termination_counts(self._held_counts, fired, done, time_out)
         log["/termination/count_per_step"], log["/termination/count_per_step_with_time_out"] = held.clone()
         self.metric_sum += held[0]  # Stage II's plateau stop averages Table IV's metric over every step
