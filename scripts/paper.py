@@ -148,7 +148,8 @@ def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Bu
 def ship(root: str = "logs/paper", report: str | None = None) -> None:
     """Make the root's victim, Ours' adversary and Ours' finetune the shipped policies (assets/policies'
     locomotion.pt, adversary.pt, finetuned.pt), each with a .json record of its training; --report (a Table V
-    results.json, `paper.py evaluate`) adds the Baseline's and Ours' evaluation. Commit them after."""
+    results.json, `paper.py evaluate`) adds the Baseline's and Ours' evaluation. Each run's checkpoint becomes a link
+    to its shipped copy, so that a device call carries the bytes once. Commit them after."""
     from warpadv.campaign import shipping
 
     for path in shipping.ship(_campaign_root(root), report):

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from warpadv.campaign import chunks, evaluation, experiments, ledger, parking
+from warpadv.campaign import chunks, evaluation, experiments, ledger, parking, shipping
 from warpadv.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -142,6 +142,26 @@ def test_paper_py_park_prints_the_tree_a_call_carries_and_needs_keep(campaign: P
                                         f"staged: commit it. The tree a device call carries is {mib:.1f} MiB: kit "
                                         f"parts of {part} MiB fit beside it (KIT_PART={part}M "
                                         "../shared/gpu-kit/make-kit.sh)"]
+
+
+def test_a_checkpoint_linked_to_its_shipped_copy_stays_and_travels_as_a_link(campaign: Path) -> None:
+    shipped = Path("assets/adversary.pt")
+    shipped.parent.mkdir()
+    checkpoint = campaign / "adversary/full/seed1/model_3.pt"
+    shutil.copyfile(checkpoint, shipped)
+    before = parking.travelling_mib(Path.cwd())
+    shipping.link_to_shipped(checkpoint, shipped)
+    assert checkpoint.is_symlink() and checkpoint.read_bytes() == shipped.read_bytes()
+    assert parking.travelling_mib(Path.cwd()) == pytest.approx(before - (shipped.stat().st_size - len(
+        str(checkpoint.readlink()))) / 2**20)  # the link's few bytes in place of the copy's
+    _git(Path.cwd(), "add", "-A")
+    _git(Path.cwd(), "commit", "-qm", "ship")
+    # nothing to gain, and git's blob of a link is its target's path: park leaves it, and parks the rest
+    assert experiments.park(campaign, ["table5:shi:1"]) == ["finetune/ours/seed1/model_3.pt"]
+    assert checkpoint.is_symlink() and ledger.newest_checkpoint(checkpoint.parent) == checkpoint
+    _save(shipped.with_name("other.pt"), b"not the same")
+    with pytest.raises(UserError, match="is not assets/other.pt byte for byte: ship it again"):
+        shipping.link_to_shipped(campaign / "stage1/seed1/model_3.pt", shipped.with_name("other.pt"))
 
 
 def test_a_record_superseded_by_a_checkpoint_trained_since_is_never_written_over_it(campaign: Path) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -70,13 +71,19 @@ def campaign(tmp_path: Path) -> Path:
 
 def test_ship_copies_the_three_and_records_their_training_and_evaluation(campaign: Path, tmp_path: Path) -> None:
     report = _report(campaign, tmp_path)
+    sources = {role: campaign / folder / f"model_{first + target - 1}.pt" for role, (folder, _, first, target)
+               in RUNS.items()}
+    before = {role: source.read_bytes() for role, source in sources.items()}
     written = shipping.ship(campaign, report, dest=tmp_path / "policies")
     assert [p.name for p in written] == ["locomotion.pt", "locomotion.json", "adversary.pt", "adversary.json",
                                          "finetuned.pt", "finetuned.json"]
     for role, (folder, task, first, target) in RUNS.items():
         name = shipping.SHIPPED[role].name
-        source = campaign / folder / f"model_{first + target - 1}.pt"
-        assert (tmp_path / "policies" / name).read_bytes() == source.read_bytes()
+        source = sources[role]
+        assert (tmp_path / "policies" / name).read_bytes() == before[role]
+        # the run's checkpoint is now a relative link to its shipped copy: its bytes travel once
+        assert source.is_symlink() and source.resolve() == (tmp_path / "policies" / name).resolve()
+        assert not Path(os.readlink(source)).is_absolute()
         note = json.loads((tmp_path / "policies" / name).with_suffix(".json").read_text())
         assert note["iterations"] == target and note["env_steps"] == target * 24 * 4096
         assert note["training_wall_time_s"] == 700.8 and note["reward_weights"] == "paper"
@@ -92,6 +99,7 @@ def test_ship_copies_the_three_and_records_their_training_and_evaluation(campaig
     (tmp_path / "policies" / "locomotion.json").write_text(json.dumps(old))
     shipping.ship(campaign, report, dest=tmp_path / "policies")  # again, the same files: the first one's "replaces"
     assert json.loads((tmp_path / "policies" / "locomotion.json").read_text())["replaces"] == "git show abc:x.pt"
+    assert all(sources[r].is_symlink() and sources[r].read_bytes() == before[r] for r in RUNS)  # linked, not lost
     notes = {r: json.loads((tmp_path / "policies" / shipping.SHIPPED[r].name).with_suffix(".json").read_text())
              for r in RUNS}
     assert notes["victim"]["evaluation"]["metrics"] == {"min_push": 2.16}

@@ -88,7 +88,7 @@ def park(root: str | Path, keep: Iterable[str | Path], finished_runs: Iterable[P
     keep = [Path(k).resolve() for k in keep]
     head = _git(root, "rev-parse", "HEAD")
     chosen = [c for run in sorted(Path(r).resolve() for r in finished_runs) if not _kept(run, keep)
-              for c in sorted(run.glob("model_*.pt"))]
+              for c in sorted(run.glob("model_*.pt")) if not c.is_symlink()]  # a link to a shipped copy weighs nothing
     for checkpoint in chosen:  # every one checked before any leaves: a refusal leaves the tree as it was
         if not _git(root, "ls-files", "--", str(checkpoint)) or _git(root, "status", "--porcelain", "--",
                                                                       str(checkpoint)):
@@ -165,4 +165,4 @@ def travelling_mib(repo: str | Path) -> float:
     top = Path(_git(Path(repo), "rev-parse", "--show-toplevel"))
     listed = _git(top, "ls-files", "-z", "--cached", "--others", "--exclude-standard", text=False)
     files = {top / f.decode() for f in listed.split(b"\0") if f}
-    return sum(f.stat().st_size for f in files if f.is_file()) / 2**20
+    return sum(f.lstat().st_size for f in files if f.is_file() or f.is_symlink()) / 2**20  # a link travels as one

@@ -1,12 +1,15 @@
 """Ship a campaign's policies: its victim (Stage I), Ours' adversary and Ours' finetune become assets/policies'
 locomotion.pt, adversary.pt and finetuned.pt, the defaults of every later stage, each beside a record of how it was
 trained (`paper.py ship`). The record comes from the run's own folder: its command, chunks (date, device,
-iterations, env-steps/s, wall time), curves and the report that judged it.
+iterations, env-steps/s, wall time), curves and the report that judged it. The run's checkpoint then becomes a
+relative link to the shipped file: every device call carries the whole tree, and a link travels as a link, so the
+bytes travel once (the victim and Ours' adversary are 10 MB of the tree).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import statistics
 import subprocess
@@ -130,7 +133,7 @@ def record(role: str, run: Path, checkpoint: Path, digest: str, shipped: Path, e
 def ship(root: str | Path, report: str | Path | None = None, dest: Path | None = None) -> list[Path]:
     """Copy root's victim, Ours' adversary and Ours' finetune over the shipped policies (in dest, default
     assets/policies) with their records; `report` is a Table V results.json whose Baseline and Ours rows the records
-    take. Returns the files written."""
+    take. Each run's checkpoint becomes a link to its shipped copy (`link_to_shipped`). Returns the files written."""
     root, report = Path(root), Path(report) if report is not None else None
     if report is not None and not report.is_file():
         raise UserError(f"--report {report} is no file: give a Table V report's results.json (paper.py evaluate)")
@@ -147,8 +150,23 @@ def ship(root: str | Path, report: str | Path | None = None, dest: Path | None =
     written = []
     for role, checkpoint in checkpoints.items():
         shipped[role].parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(checkpoint, shipped[role])
+        if checkpoint.resolve() != shipped[role].resolve():  # shipped before, and linked to it since
+            shutil.copyfile(checkpoint, shipped[role])
         note = shipped[role].with_suffix(".json")
         note.write_text(json.dumps(records[role], indent=1) + "\n")
+        link_to_shipped(checkpoint, shipped[role])
         written += [shipped[role], note]
     return written
+
+
+def link_to_shipped(checkpoint: Path, shipped: Path) -> None:
+    """Replace a run's checkpoint by a relative link to its shipped copy, the same bytes. Training that goes on
+    in the run saves new checkpoints beside it and unlinks it, which leaves the shipped file alone."""
+    if checkpoint.is_symlink() and checkpoint.resolve() == shipped.resolve():
+        return
+    if file_digest(checkpoint) != file_digest(shipped):
+        raise UserError(f"{checkpoint} is not {shipped} byte for byte: ship it again (python scripts/paper.py ship)")
+    link = checkpoint.with_name(checkpoint.name + ".link")
+    link.unlink(missing_ok=True)
+    link.symlink_to(os.path.relpath(shipped.resolve(), checkpoint.parent.resolve()))
+    link.replace(checkpoint)  # atomic: the run never lacks its checkpoint
