@@ -141,7 +141,8 @@ def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Bu
         raise UserError(f"no Table V policy under {root} to evaluate ({len(left_out)} left out, above): train one, or "
                         "pass --unfinished")
     print(f"evaluating {', '.join(policies)} against {adversary} on {device}, into {out}")
-    write_report(policies, out, adversary, device=resolve_device(device), budget=budget, resume=resume)
+    write_report(policies, out, adversary, device=resolve_device(device), budget=budget, resume=resume,
+                 order=list(known))  # the paper's order, then the share rows, whichever process added them
     print(f"wrote {Path(out) / 'report.md'}")
 
 

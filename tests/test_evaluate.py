@@ -461,6 +461,13 @@ def test_a_resumed_report_runs_only_what_its_results_lack(victim, tmp_path, monk
     saved = json.loads((out / "results.json").read_text())
     assert list(later) == list(saved["results"]) == ["first", "second"] and later["first"] == results["first"]
     assert saved["complete"] and saved["finished"] == ["first", "second"] and len(tracked) == 4
+
+    def header() -> str:
+        return next(line for line in (out / "report.md").read_text().splitlines() if line.startswith("| Metric"))
+
+    assert header().startswith("| Metric | first | second |")
+    report({"second": second}, out, tiny=True, resume=True, order=["second", "first"])  # the caller's order wins
+    assert header().startswith("| Metric | second | first |") and len(tracked) == 4
     for name, text in (("old", json.dumps({"results": {}})), ("cut", "{\"results\": {")):
         (tmp_path / name).mkdir()
         (tmp_path / name / "results.json").write_text(text)

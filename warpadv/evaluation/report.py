@@ -7,7 +7,7 @@ import fcntl
 import json
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from functools import partial
 from pathlib import Path
@@ -237,7 +237,7 @@ def _saved(out: Path, settings: dict) -> dict:
 
 def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Path | None = None,
            tiny: bool = False, device: str = "cpu", budget: Budget | None = None,
-           victim_spec: Spec = "warpadv", resume: bool = False) -> dict:
+           victim_spec: Spec = "warpadv", resume: bool = False, order: Sequence[str] = ()) -> dict:
     """Run every metric for each named victim file (read through `victim_spec`; sim-to-sim runs an rsl-rl
     checkpoint's TorchScript export, an exported file as it is; stairs only with a height scan; with an adversary,
     its attack transfer to plain MuJoCo too), printing a line per metric as it finishes and rewriting
@@ -246,8 +246,9 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
     `resume` takes from out/results.json the metrics it holds of each policy whose file is unchanged (by content),
     and runs the rest: a report of several CPU-hours goes on over several calls. A policy it holds that this call
     does not name (parked, or another process's) stays in results.json as it is there, and the columns keep the
-    order they were first evaluated in (so the first, Table V's Baseline, stays the ratios' base); report.md and
-    the plots show the policies whose every metric ran."""
+    order they were first evaluated in (so the first, Table V's Baseline, stays the ratios' base), unless `order`
+    names them (first the names it lists, in its order, then the rest); report.md and the plots show the policies
+    whose every metric ran."""
     b = budget or (TINY if tiny else Budget())
     b.check()
     out = Path(out)
@@ -316,7 +317,9 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
             save()
         finished.add(name)
         save()
-    shown = {n: r for n, r in results.items() if n in finished}  # not one cut off, or still measured elsewhere
+    rank = {n: i for i, n in enumerate(order)}
+    shown = dict(sorted(((n, r) for n, r in results.items() if n in finished),  # not one cut off, or measured
+                        key=lambda item: rank.get(item[0], len(rank))))  # elsewhere; a stable sort: the rest as were
     _plots(shown, out)
     ratios = push_ratios(shown)
     ours = {name: {**_summary_row(r), "min_push_ratio": ratios[name]} for name, r in shown.items()}
