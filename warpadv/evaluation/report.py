@@ -317,9 +317,10 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
             save()
         finished.add(name)
         save()
+    # not one cut off, or still measured elsewhere; `order`'s names first, the rest as they were (a stable sort)
     rank = {n: i for i, n in enumerate(order)}
-    shown = dict(sorted(((n, r) for n, r in results.items() if n in finished),  # not one cut off, or measured
-                        key=lambda item: rank.get(item[0], len(rank))))  # elsewhere; a stable sort: the rest as were
+    shown = dict(sorted(((n, r) for n, r in results.items() if n in finished),
+                        key=lambda item: rank.get(item[0], len(rank))))
     _plots(shown, out)
     ratios = push_ratios(shown)
     ours = {name: {**_summary_row(r), "min_push_ratio": ratios[name]} for name, r in shown.items()}
