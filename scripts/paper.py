@@ -57,10 +57,14 @@ USAGE = ("usage: paper.py {table5,table4,memory,share} ROW [--stage all|attack|f
 
 
 def fig2(log_dirs: Annotated[tuple[str, ...], tyro.conf.Positional] = (), root: str = "logs/paper",
-         metric: str = experiments.FIG2_METRIC, out: str = "fig2.png", table: str = "table4") -> None:
-    """Plot a logged scalar against iterations for each run (default: the rows of --table under --root)."""
+         metric: str = experiments.FIG2_METRIC, out: str = "fig2.png", table: str = "table4", smooth: int = 25
+         ) -> None:
+    """Plot a logged scalar against iterations for each run (default: the rows of --table under --root), as its
+    trailing mean over --smooth iterations beside the raw values (--smooth 1: raw only)."""
+    if smooth < 1:
+        raise UserError(f"fig2 --smooth {smooth}: pass a window of 1 (raw values) or more iterations")
     dirs, labels = (list(log_dirs), None) if log_dirs else experiments.fig2_dirs(root, table)
-    print(f"wrote {experiments.plot_fig2(dirs, out, metric, labels)}")
+    print(f"wrote {experiments.plot_fig2(dirs, out, metric, labels, smooth)}")
 
 
 def status(root: str = "logs/paper") -> None:

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from warpadv.campaign import chunks, evaluation, experiments, ledger
@@ -117,6 +118,18 @@ def test_fig2_plots_the_logged_metric_of_each_run(root: Path, table4: dict, tmp_
                              "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
     assert result.returncode == 0, result.stderr[-2000:]
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "fig2", "--root", str(root),
+                          "--smooth", "0", "--out", str(tmp_path / "bad.png")], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
+        "error: fig2 --smooth 0: pass a window of 1 (raw values) or more iterations"]
+    assert not (tmp_path / "bad.png").exists()
+
+
+def test_fig2s_trend_is_each_values_trailing_mean() -> None:
+    values = np.random.default_rng(0).normal(size=50)
+    reference = [values[max(0, i - 9):i + 1].mean() for i in range(50)]
+    np.testing.assert_allclose(ledger.trailing_mean(list(values), 10), reference, rtol=0, atol=1e-12)
+    assert ledger.trailing_mean([1.0, 3.0, 8.0], 1) == [1.0, 3.0, 8.0]
 
 
 def test_a_paper_row_records_its_plateau_and_runs_its_length(root: Path, tmp_path: Path) -> None:

@@ -420,8 +420,9 @@ FIG2_METRIC = "/termination/count_per_step"
 
 
 def plot_fig2(log_dirs: Sequence[str | Path], out: str | Path, metric: str = FIG2_METRIC,
-              labels: Sequence[str] | None = None) -> Path:
-    """One curve of `metric` against iterations per log dir, in one PNG (the shape of Fig. 2)."""
+              labels: Sequence[str] | None = None, smooth: int = 25) -> Path:
+    """One curve of `metric` against iterations per log dir, in one PNG (the shape of Fig. 2): each run's trailing
+    mean over `smooth` iterations, over its raw values drawn faint (smooth 1: the raw values alone)."""
     from matplotlib.figure import Figure
 
     if not log_dirs:
@@ -432,8 +433,11 @@ def plot_fig2(log_dirs: Sequence[str | Path], out: str | Path, metric: str = FIG
     names = [Path(d).name for d in log_dirs]
     for i, d in enumerate(log_dirs):  # runs of one name (seed1) are told apart by their folders
         name = names[i] if names.count(names[i]) == 1 else "/".join(Path(d).parts[-2:])
-        ax.plot(*read_curve(d, metric), marker=".", label=labels[i] if labels else name)
-    ax.set(xlabel="iteration", ylabel=metric)
+        steps, values = read_curve(d, metric)
+        line, = ax.plot(steps, ledger.trailing_mean(values, smooth), label=labels[i] if labels else name)
+        if smooth > 1:
+            ax.plot(steps, values, color=line.get_color(), alpha=0.2, linewidth=0.6)
+    ax.set(xlabel="iteration", ylabel=metric if smooth <= 1 else f"{metric}, mean of {smooth} iterations")
     ax.grid(alpha=0.3)
     ax.legend()
     out = Path(out)

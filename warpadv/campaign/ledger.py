@@ -85,6 +85,14 @@ def settled_curves(log_dir: Path, column: str) -> tuple[list[int], list[float]]:
     return [i for i, _ in pairs], [v for _, v in pairs]
 
 
+def trailing_mean(values: list[float], window: int) -> list[float]:
+    """Each value's mean with the window - 1 before it (fewer at the start): a curve as a reader sees its trend."""
+    sums = [0.0]
+    for v in values:
+        sums.append(sums[-1] + v)
+    return [(sums[i + 1] - sums[max(0, i + 1 - window)]) / min(i + 1, window) for i in range(len(values))]
+
+
 def model_files(log_dir: Path) -> list[Path]:
     """A run's model_<iteration>.pt files, oldest first."""
     return sorted(Path(log_dir).glob("model_*.pt"), key=parking.checkpoint_iteration)
