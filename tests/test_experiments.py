@@ -118,8 +118,8 @@ def test_fig2_plots_the_logged_metric_of_each_run(root: Path, table4: dict, tmp_
                              "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
     assert result.returncode == 0, result.stderr[-2000:]
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "fig2", "--root", str(root),
-                          "--smooth", "0", "--out", str(tmp_path / "bad.png")], capture_output=True, text=True, cwd=ROOT)
+    bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "fig2", "--root", str(root), "--smooth",
+                          "0", "--out", str(tmp_path / "bad.png")], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
         "error: fig2 --smooth 0: pass a window of 1 (raw values) or more iterations"]
     assert not (tmp_path / "bad.png").exists()
