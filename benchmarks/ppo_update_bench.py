@@ -2,7 +2,8 @@
 physics: only torch and rsl-rl-lib are needed, so it runs on a bare GPU machine).
 
 Sizes are warpadv's defaults: Stage I (235 actor / 259 critic obs, 12 actions) and Stage II (259
-adversary obs, 226 actions, RND on the 72-dim rnd_state), 24 steps, 5 epochs x 4 minibatches,
+adversary obs, 226 actions, RND on the 72-dim rnd_state; stage2_gru: its --memory gru, a 256-unit GRU before
+actor and critic), 24 steps, 5 epochs x 4 minibatches,
 512-256-128 ELU, adaptive KL, obs normalization. Variants: rsl-rl's stock update, FastPPO eager and
 CUDA-graph captured, each with and without TF32 (graph and TF32 are cuda only). Writes JSON lines
 to stdout and the whole list to --out.
@@ -45,6 +46,7 @@ STAGES = {
     "stage2": {"obs": {"adversary": 259, "rnd_state": 72}, "actor": ["adversary"], "critic": ["adversary"],
                "actions": 226, "rnd_state": 72},
 }
+STAGES["stage2_gru"] = {**STAGES["stage2"], "rnn": {"rnn_type": "gru", "rnn_hidden_dim": 256, "rnn_num_layers": 1}}
 VARIANTS = ["stock", "stock_tf32", "fast_eager", "fast_eager_tf32", "fast_graph", "fast_graph_tf32"]
 STEPS = 24
 
@@ -79,7 +81,8 @@ class FakeEnv(VecEnv):
 
 
 def train_cfg(stage: dict, algorithm: type, fast: dict) -> dict:
-    mlp = {"hidden_dims": [512, 256, 128], "activation": "elu", "obs_normalization": True}
+    mlp = {"class_name": "RNNModel" if "rnn" in stage else "MLPModel", "hidden_dims": [512, 256, 128],
+           "activation": "elu", "obs_normalization": True, **stage.get("rnn", {})}
     rnd = None
     if stage["rnd_state"]:
         rnd = {"weight": 1.0, "learning_rate": 1e-3, "num_outputs": 64, "predictor_hidden_dims": [256, 128],
@@ -87,9 +90,9 @@ def train_cfg(stage: dict, algorithm: type, fast: dict) -> dict:
     groups = {"actor": stage["actor"], "critic": stage["critic"], **({"rnd_state": ["rnd_state"]} if rnd else {})}
     return {
         "num_steps_per_env": STEPS, "save_interval": 10**9, "check_for_nan": False, "obs_groups": groups,
-        "actor": {"class_name": "MLPModel", **mlp,
+        "actor": {**mlp,
                   "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0}},
-        "critic": {"class_name": "MLPModel", **mlp},
+        "critic": mlp,
         "algorithm": {"class_name": algorithm, "learning_rate": 1e-3, "num_learning_epochs": 5, "num_mini_batches": 4,
                       "clip_param": 0.2, "gamma": 0.99, "lam": 0.95, "entropy_coef": 0.01, "value_loss_coef": 1.0,
                       "max_grad_norm": 1.0, "desired_kl": 0.01, "schedule": "adaptive", "rnd_cfg": rnd, **fast},

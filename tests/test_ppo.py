@@ -133,14 +133,14 @@ def _algorithm(algorithm_class: str, fast_update: bool = True, rnd: bool = False
 
 
 @torch.inference_mode()  # as rsl-rl's runner collects (a recurrent actor's state then carries no autograd graph)
-def _rollout(alg, termination: float = 1.0) -> None:
+def _rollout(alg, termination: float = 1.0, done_rate: float = 0.2) -> None:
     """A seeded rollout and its returns; `termination` scales CaT's termination probabilities (0: none)."""
     g = torch.Generator().manual_seed(1)
     torch.manual_seed(1)  # the actions' samples
     for _ in range(N_STEPS):
         obs = _obs(g).to(alg.device)
         alg.act(obs)
-        rewards, dones = torch.randn(N_ENVS, generator=g), (torch.rand(N_ENVS, generator=g) < 0.2).float()
+        rewards, dones = torch.randn(N_ENVS, generator=g), (torch.rand(N_ENVS, generator=g) < done_rate).float()
         extras = {"termination_prob": termination * torch.rand(N_ENVS, generator=g),
                   "time_outs": (torch.rand(N_ENVS, generator=g) < 0.1).float()}
         alg.process_env_step(obs, rewards.to(alg.device), dones.to(alg.device), extras)
@@ -153,12 +153,12 @@ def _rollout_and_update(alg) -> dict:
     return alg.update()
 
 
-def _assert_same_state(left, right, exact: bool = False) -> None:
+def _assert_same_state(left, right, exact: bool = False, with_rnd: bool = True) -> None:
     """Weights, buffers, optimizer states and learning rates: within float rounding, or bit for bit."""
     slack = 0.0 if exact else 1.0
     models = [(left.actor, right.actor), (left.critic, right.critic)]
     optimizers = [(left.optimizer, right.optimizer)]
-    if right.rnd:
+    if right.rnd and with_rnd:
         models.append((left.rnd, right.rnd))
         optimizers.append((left.rnd.optimizer, right.rnd.optimizer))
     for a, b in models:
@@ -243,32 +243,6 @@ def test_cat_ppo_without_termination_gives_rsl_rls_returns_and_advantages(per_mi
     assert normalized is not per_mini_batch  # rsl-rl normalized over the rollout unless it does it per minibatch
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="the CUDA graph needs a GPU")
-def test_cuda_graph_update_matches_eager_and_rsl_rl() -> None:
-    """Three eager minibatches, then the captured graph; twice, so the second update only replays. The second
-    update of both fast variants runs with any host sync an error: all of it stays on the device."""
-    graph, eager, stock = (_algorithm("PPO", fast_update=fast, rnd=True, device="cuda", cuda_graph=captured)
-                           for fast, captured in ((True, True), (True, False), (False, False)))
-    assert graph.use_cuda_graph and not eager.use_cuda_graph
-    for second in (False, True):
-        for alg in (graph, eager, stock):
-            _rollout(alg)
-            torch.manual_seed(2)  # the minibatch permutation
-            if second and alg.fast_update:
-                torch.cuda.synchronize()
-                torch.cuda.set_sync_debug_mode("error")
-                try:
-                    means = alg.update_on_device()
-                finally:
-                    torch.cuda.set_sync_debug_mode("default")
-                alg.learning_rate = float(means[-1])
-            else:
-                alg.update()
-        assert graph._graph is not None
-        _assert_same_state(graph, stock)
-        _assert_same_state(graph, eager)
-
-
 GRAPH_CONSTANT_CHANGES = {  # values a captured minibatch step holds as constants: (where it lives, name, new value)
     **{name: (vars, name, value) for name, value in {
         "clip_param": 0.1, "value_loss_coef": 0.5, "entropy_coef": 0.0, "max_grad_norm": 0.5, "desired_kl": 0.02,
@@ -342,8 +316,6 @@ FALLBACKS = {  # what rsl-rl-lib's own update has and the fast one has not: the 
     "SGD": (lambda cfg: cfg["algorithm"].update(optimizer="sgd"), "the optimizer is not Adam"),
     "symmetry": (lambda cfg: cfg["algorithm"].update(symmetry_cfg={"data_augmentation_func": _mirror,
                                                                    "use_data_augmentation": True}), "symmetry is on"),
-    "GRU actor": (lambda cfg: cfg["actor"].update(class_name="RNNModel", rnn_type="gru", rnn_hidden_dim=8),
-                  "the actor or critic is recurrent"),
 }
 
 
@@ -381,23 +353,25 @@ def test_adaptive_rule_is_rsl_rls_including_its_clamps() -> None:
             assert got == rsl_rl(lr, torch.tensor(kl), desired), (lr, kl)  # a float32 kl, as rsl-rl compares it
 
 
+def host_reads(monkeypatch, minibatches: int, alter=None) -> int:
+    """How often one rollout and update read a tensor on the host."""
+    alg = _algorithm("PPO", rnd=True, num_mini_batches=minibatches, num_learning_epochs=2, alter=alter)
+    count = [0]
+    for name in ("item", "tolist", "cpu", "numpy", "__bool__", "__float__", "__int__"):
+        original = getattr(torch.Tensor, name)
+
+        def counted(self, *args, _original=original, **kwargs):
+            count[0] += 1
+            return _original(self, *args, **kwargs)
+
+        monkeypatch.setattr(torch.Tensor, name, counted)
+    _rollout_and_update(alg)
+    monkeypatch.undo()
+    return count[0]
+
+
 def test_fast_update_reads_the_host_once_per_update_not_per_minibatch(monkeypatch) -> None:
-    def host_reads(minibatches: int) -> int:
-        alg = _algorithm("PPO", rnd=True, num_mini_batches=minibatches, num_learning_epochs=2)
-        count = [0]
-        for name in ("item", "tolist", "cpu", "numpy", "__bool__", "__float__", "__int__"):
-            original = getattr(torch.Tensor, name)
-
-            def counted(self, *args, _original=original, **kwargs):
-                count[0] += 1
-                return _original(self, *args, **kwargs)
-
-            monkeypatch.setattr(torch.Tensor, name, counted)
-        _rollout_and_update(alg)
-        monkeypatch.undo()
-        return count[0]
-
-    assert host_reads(1) == host_reads(4)
+    assert host_reads(monkeypatch, 1) == host_reads(monkeypatch, 4)
 
 
 def _through_bytes(saved: dict) -> dict:

@@ -7,7 +7,11 @@ device tensor, and a float32 copy of it is the lr of a fused Adam (capturable on
 minibatch step (forward, backward, gradient clipping, both optimizer steps) is one CUDA graph that
 reads static buffers, which each minibatch's indices gather into; it holds PPO's settings as constants,
 so a setting changed between updates has it captured anew. rsl-rl's observation normalizers and RNNs
-get twins with the same arithmetic and no host sync (every step, in the rollout too). Checkpoints keep
+get twins with the same arithmetic and no host sync (every step, in the rollout too). A recurrent actor or
+critic trains on rsl-rl's recurrent minibatches (one slice of envs each, the same in every epoch, whole rollout
+columns), its RNN unrolled a step at a time from the saved hidden states where trajectories start: rsl-rl splits
+and pads the trajectories instead, shapes only the host can know, for the same latents. The one difference: RND's
+loss is over the rollout's steps, where rsl-rl's recurrent update counts the padding too. Checkpoints keep
 rsl-rl's format. Where the fast update or the graph cannot run, FastPPO says so in one line, at construction.
 
 CaTPPO: rsl-rl-lib's RolloutStorage keeps dones as bytes, so a fractional termination probability
@@ -23,6 +27,7 @@ from itertools import chain
 import torch
 import torch.nn as nn
 from rsl_rl.algorithms import PPO
+from rsl_rl.models import MLPModel
 from rsl_rl.modules import RNN, EmpiricalNormalization
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
@@ -79,11 +84,11 @@ class FastPPO(PPO):
         super().__init__(*args, **kwargs)
         without_host_syncs(*self._models())
         on_cuda = torch.device(self.device).type == "cuda"
-        # The minibatch gather below is flat (feedforward), has no symmetry augmentation, and steps a fused Adam.
+        # The minibatch gather below has no symmetry augmentation, and steps a fused Adam.
         self.fast_update = allowed(fast_update, "rsl-rl-lib's own update", {
             "the optimizer is not Adam": not isinstance(self.optimizer, torch.optim.Adam),
-            "symmetry is on": self.symmetry is not None,
-            "the actor or critic is recurrent": self.actor.is_recurrent or self.critic.is_recurrent})
+            "symmetry is on": self.symmetry is not None})
+        self.recurrent = self.actor.is_recurrent or self.critic.is_recurrent
         if not self.fast_update:
             return
         if tf32 and on_cuda:
@@ -97,6 +102,8 @@ class FastPPO(PPO):
         self._use_device_steps()
         self._batch: RolloutStorage.Batch | None = None
         self._batch_buffers: list[torch.Tensor] = []
+        self._recurrent_buffers: list[torch.Tensor] = []  # where trajectories start, the actor's, the critic's states
+        self._batch_shape: tuple | None = None  # the buffers' (leading shape, minibatch size)
         self._side_stream: torch.cuda.Stream | None = None
         self._reset_graph()
 
@@ -142,15 +149,19 @@ class FastPPO(PPO):
         self._set_lr()
         if self.use_cuda_graph and self._constants() != self._graph_constants:
             self._reset_graph()  # a setting the graph holds changed since its capture
-        mini_batch_size = st.num_envs * st.num_transitions_per_env // self.num_mini_batches
-        # The same draw as RolloutStorage.mini_batch_generator, so that a seed gives rsl-rl's minibatches.
-        indices = torch.randperm(self.num_mini_batches * mini_batch_size, requires_grad=False, device=self.device)
-        columns = [c.flatten(0, 1) for c in self._rollout_columns()]
+        if self.recurrent:  # RolloutStorage.recurrent_mini_batch_generator's slices of envs, not shuffled
+            mini_batch_size, dim = st.num_envs // self.num_mini_batches, 1
+            indices = torch.arange(self.num_mini_batches * mini_batch_size, device=self.device)
+            columns = self._rollout_columns() + self._recurrent_columns()
+        else:  # the same draw as RolloutStorage.mini_batch_generator, so that a seed gives rsl-rl's minibatches
+            mini_batch_size, dim = st.num_envs * st.num_transitions_per_env // self.num_mini_batches, 0
+            indices = torch.randperm(self.num_mini_batches * mini_batch_size, requires_grad=False, device=self.device)
+            columns = [c.flatten(0, 1) for c in self._rollout_columns()]
         loss_sums = None
         for _ in range(self.num_learning_epochs):
             for i in range(self.num_mini_batches):
                 batch_idx = indices[i * mini_batch_size:(i + 1) * mini_batch_size]
-                self._gather(columns, batch_idx)
+                self._gather(columns, batch_idx, dim)
                 losses = self._graphed_step() if self.use_cuda_graph else self._minibatch_step(self._batch)
                 loss_sums = losses.clone() if loss_sums is None else loss_sums.add_(losses)
         obs = st.observations.flatten(0, 1)
@@ -166,18 +177,41 @@ class FastPPO(PPO):
         return [*(st.observations[k] for k in st.observations.keys()), st.actions, st.values, st.advantages,
                 st.returns, st.actions_log_prob, *st.distribution_params]
 
-    def _gather(self, columns: list[torch.Tensor], batch_idx: torch.Tensor) -> None:
-        """Copy the minibatch's rows into static buffers (a captured graph reads fixed addresses)."""
-        if self._batch is None or self._batch.actions.shape[0] != len(batch_idx):  # new minibatch size: new buffers
-            self._batch_buffers = [c.new_empty((len(batch_idx), *c.shape[1:])) for c in columns]
+    def _recurrent_columns(self) -> list[torch.Tensor]:
+        """Where a trajectory starts (step 0, and after a done), then the saved hidden states (a GRU's one, an
+        LSTM's two) of the actor and the critic, where recurrent: (steps, envs, ...) each."""
+        st = self.storage
+        dones = st.dones.bool()
+        starts = torch.cat([torch.ones_like(dones[:1]), dones[:-1]])
+        saved = chain(st.saved_hidden_state_a or [], st.saved_hidden_state_c or [])  # (steps, layers, envs, dim)
+        return [starts, *(h.transpose(1, 2) for h in saved)]
+
+    def _gather(self, columns: list[torch.Tensor], batch_idx: torch.Tensor, dim: int) -> None:
+        """Copy the minibatch's rows (dim 0: transitions) or envs (dim 1: whole rollout columns) into static buffers
+        (a captured graph reads fixed addresses)."""
+        shape = (columns[0].shape[:dim], len(batch_idx))
+        if self._batch is None or self._batch_shape != shape:  # new minibatch size: new buffers
+            self._batch_shape = shape
+            self._batch_buffers = [c.new_empty((*c.shape[:dim], len(batch_idx), *c.shape[dim + 1:])) for c in columns]
             keys = list(self.storage.observations.keys())
             obs, rest = self._batch_buffers[:len(keys)], self._batch_buffers[len(keys):]
+            params = len(self.storage.distribution_params)
             self._batch = RolloutStorage.Batch(
-                observations=TensorDict(dict(zip(keys, obs)), batch_size=[len(batch_idx)]),
+                observations=TensorDict(dict(zip(keys, obs)), batch_size=obs[0].shape[:dim + 1]),
                 actions=rest[0], values=rest[1], advantages=rest[2], returns=rest[3], old_actions_log_prob=rest[4],
-                old_distribution_params=tuple(rest[5:]))
+                old_distribution_params=tuple(rest[5:5 + params]))
+            self._recurrent_buffers = rest[5 + params:]
         for column, buffer in zip(columns, self._batch_buffers):
-            torch.index_select(column, 0, batch_idx, out=buffer)
+            torch.index_select(column, dim, batch_idx, out=buffer)
+
+    def _latent(self, model: nn.Module, observations: TensorDict) -> torch.Tensor:
+        """The model's latent of the minibatch; a recurrent model's over its slice of whole rollout columns."""
+        if not model.is_recurrent:
+            return model.get_latent(observations)
+        starts, *states = self._recurrent_buffers
+        actor_states = len(self.storage.saved_hidden_state_a or [])
+        states = states[:actor_states] if model is self.actor else states[actor_states:]
+        return unrolled_latent(model, observations, starts, states)
 
     def _graphed_step(self) -> torch.Tensor:
         """The minibatch step as one CUDA graph, captured after a few eager steps on real minibatches. A capture
@@ -240,10 +274,10 @@ class FastPPO(PPO):
             # check of the scale syncs (a CUDA graph cannot capture it): the distribution alone gives the losses, and
             # the sample's draws alone keep the random stream rsl-rl's.
             actor = self.actor
-            actor.distribution.update(actor.mlp(actor.get_latent(batch.observations)))
+            actor.distribution.update(actor.mlp(self._latent(actor, batch.observations)))
             torch.randn_like(actor.distribution.mean)
             actions_log_prob = self.actor.get_output_log_prob(batch.actions)
-            values = self.critic(batch.observations)
+            values = self.critic.mlp(self._latent(self.critic, batch.observations))  # rsl-rl's critic: no distribution
             entropy = self.actor.output_entropy.mean()
             if self.desired_kl is not None and self.schedule == "adaptive":
                 self._adapt_learning_rate(batch.old_distribution_params, self.actor.output_distribution_params)
@@ -336,6 +370,34 @@ class InPlaceNormalization(EmpiricalNormalization):
         self._mean.copy_(mean)
         self._var.copy_(var)
         torch.sqrt(self._var, out=self._std)
+
+
+def unrolled_latent(model: nn.Module, obs: TensorDict, starts: torch.Tensor, saved: list[torch.Tensor]) -> torch.Tensor:
+    """An rsl-rl RNNModel's latent over (steps, envs) of a rollout, its GRU or LSTM unrolled a step at a time in
+    torch's gate arithmetic: each step starts from the saved state where a trajectory starts (`starts`, (steps,
+    envs, 1)), else from the step before's. `saved`: (steps, envs, layers, dim), a GRU's one, an LSTM's h and c."""
+    x = MLPModel.get_latent(model, obs)  # the groups, concatenated and normalized
+    rnn = model.rnn.rnn
+    for layer in range(rnn.num_layers):
+        w_ih, w_hh = getattr(rnn, f"weight_ih_l{layer}"), getattr(rnn, f"weight_hh_l{layer}")
+        b_ih, b_hh = (getattr(rnn, f"bias_{k}_l{layer}") if rnn.bias else None for k in ("ih", "hh"))
+        inputs = nn.functional.linear(x, w_ih, b_ih)  # every step's input gates in one matmul
+        state, outputs = [s[0, :, layer] for s in saved], []
+        for t in range(x.shape[0]):
+            state = [torch.where(starts[t], s[t, :, layer], h) for s, h in zip(saved, state)]
+            gates = nn.functional.linear(state[0], w_hh, b_hh)
+            if isinstance(rnn, nn.LSTM):
+                i, f, g, o = (inputs[t] + gates).chunk(4, -1)
+                c = f.sigmoid() * state[1] + i.sigmoid() * g.tanh()
+                state = [o.sigmoid() * c.tanh(), c]
+            else:
+                (r_x, z_x, n_x), (r_h, z_h, n_h) = inputs[t].chunk(3, -1), gates.chunk(3, -1)
+                r, z = (r_x + r_h).sigmoid(), (z_x + z_h).sigmoid()
+                n = (n_x + r * n_h).tanh()
+                state = [(1.0 - z) * n + z * state[0]]
+            outputs.append(state[0])
+        x = torch.stack(outputs)
+    return x
 
 
 def zero_where_done(hidden: torch.Tensor | tuple[torch.Tensor, ...], dones: torch.Tensor):

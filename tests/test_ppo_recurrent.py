@@ -1,0 +1,127 @@
+"""FastPPO with a recurrent actor or critic: rsl-rl-lib's recurrent update (its minibatches of env slices, its
+latents over split and padded trajectories) from an RNN unrolled a step at a time, with no host sync. And the CUDA
+graph of the update, feedforward and recurrent, against the eager update and rsl-rl's."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from rsl_rl.models import RNNModel
+from rsl_rl.utils import split_and_pad_trajectories
+from tensordict import TensorDict
+from test_ppo import _algorithm, _assert_same_state, _rollout, _rollout_and_update, _through_bytes, host_reads
+
+from warpadv.learning.ppo import FastPPO, unrolled_latent
+
+
+def recurrent(rnn_type: str, layers: int = 1, models: tuple[str, ...] = ("actor", "critic")):
+    """A cfg change: these models become rsl-rl RNNModels."""
+    def alter(cfg: dict) -> None:
+        for model in models:
+            cfg[model].update(class_name="RNNModel", rnn_type=rnn_type, rnn_hidden_dim=8, rnn_num_layers=layers)
+    return alter
+
+
+@pytest.mark.parametrize("rnn_type, layers", [("gru", 1), ("gru", 2), ("lstm", 1), ("lstm", 2)])
+def test_the_unrolled_rnn_gives_rsl_rls_latents_over_split_trajectories(rnn_type: str, layers: int) -> None:
+    """rsl-rl's path: split at dones, pad, run torch's RNN from the states saved where trajectories start, unpad.
+    The saved states of other steps are noise here: neither may read them."""
+    g = torch.Generator().manual_seed(0)
+    steps, envs = 6, 5
+    obs = TensorDict({"policy": torch.randn(steps, envs, 4, generator=g)}, batch_size=[steps, envs])
+    torch.manual_seed(0)
+    model = RNNModel(obs[0], {"actor": ["policy"]}, "actor", 3, hidden_dims=[8], obs_normalization=True,
+                     rnn_type=rnn_type, rnn_hidden_dim=7, rnn_num_layers=layers)
+    model.obs_normalizer.update(torch.randn(20, 4, generator=g) * 3 + 1)  # a normalizer that moves its input
+    dones = (torch.rand(steps, envs, 1, generator=g) < 0.3).to(torch.uint8)
+    dones[2, 0] = dones[0, 1] = 1  # trajectories of one step and of several, in one env
+    saved = [torch.randn(steps, layers, envs, 7, generator=g) for _ in range(1 if rnn_type == "gru" else 2)]
+    padded, masks = split_and_pad_trajectories(obs, dones)
+    starts = torch.cat([torch.ones_like(dones[:1]), dones[:-1]]).bool()
+    at_starts = [s.permute(2, 0, 1, 3)[starts[..., 0].T].transpose(1, 0).contiguous() for s in saved]
+    expected = model.get_latent(padded, masks, at_starts[0] if rnn_type == "gru" else tuple(at_starts))
+    latent = unrolled_latent(model, obs, starts, [s.transpose(1, 2) for s in saved])
+    assert latent.shape == expected.shape == (steps, envs, 7)
+    torch.testing.assert_close(latent, expected, rtol=1e-5, atol=1e-6)
+
+
+def _recurrent_pair(alter, rnd: bool = False, done_rate: float = 0.2):
+    """FastPPO and rsl-rl's PPO from the same weights, each after one seeded rollout and update."""
+    fast, stock = _algorithm("PPO", rnd=rnd, alter=alter), _algorithm("PPO", fast_update=False, rnd=rnd, alter=alter)
+    assert type(fast) is FastPPO and fast.fast_update and fast.recurrent and not hasattr(stock, "fast_update")
+    results = []
+    for alg in (fast, stock):
+        _rollout(alg, done_rate=done_rate)
+        assert done_rate == 0 or alg.storage.dones.any()
+        results.append(alg.update())
+    return fast, results[0], stock, results[1]
+
+
+@pytest.mark.parametrize("case", ["gru", "gru 2 layers", "lstm", "lstm critic only", "gru actor only"])
+def test_the_recurrent_fast_update_matches_rsl_rls_recurrent_update(case: str) -> None:
+    alter = {"gru": recurrent("gru"), "gru 2 layers": recurrent("gru", 2), "lstm": recurrent("lstm"),
+             "lstm critic only": recurrent("lstm", models=("critic",)),
+             "gru actor only": recurrent("gru", models=("actor",))}[case]
+    fast, fast_losses, stock, stock_losses = _recurrent_pair(alter)
+    _assert_same_state(fast, stock)
+    assert fast_losses.keys() == stock_losses.keys() == {"value", "surrogate", "entropy"}
+    for k in stock_losses:
+        assert fast_losses[k] == pytest.approx(stock_losses[k], rel=1e-5, abs=1e-7)
+
+
+def test_rnd_learns_on_the_rollouts_steps_where_rsl_rl_also_counts_the_padding() -> None:
+    """With no episode ending in the rollout there is no padding, and RND's update is rsl-rl's too; where
+    trajectories split, actor and critic still match rsl-rl's, and RND's predictor (trained on zero padding
+    there) does not."""
+    fast, fast_losses, stock, stock_losses = _recurrent_pair(recurrent("gru"), rnd=True, done_rate=0.0)
+    _assert_same_state(fast, stock)
+    assert fast_losses["rnd"] == pytest.approx(stock_losses["rnd"], rel=1e-5)
+    fast, fast_losses, stock, stock_losses = _recurrent_pair(recurrent("gru"), rnd=True)
+    _assert_same_state(fast, stock, with_rnd=False)
+    assert fast_losses["rnd"] != pytest.approx(stock_losses["rnd"], rel=1e-3)
+    predictors = [torch.cat([p.flatten() for p in alg.rnd.predictor.parameters()]) for alg in (fast, stock)]
+    assert not torch.allclose(*predictors, rtol=1e-4, atol=1e-6)
+
+
+def test_the_recurrent_update_reads_the_host_once_per_update_not_per_minibatch(monkeypatch) -> None:
+    assert host_reads(monkeypatch, 1, recurrent("gru")) == host_reads(monkeypatch, 4, recurrent("gru"))
+
+
+def test_a_recurrent_run_resumes_as_the_uninterrupted_run() -> None:
+    """A resume starts its RNNs from zeros, as the uninterrupted run does here after one update."""
+    straight, resumed = (_algorithm("PPO", rnd=True, alter=recurrent("lstm")) for _ in range(2))
+    _rollout_and_update(straight)
+    resumed.load(_through_bytes(straight.save()), None, strict=True)
+    for model in (straight.actor, straight.critic):
+        model.reset()
+    assert _rollout_and_update(straight) == _rollout_and_update(resumed)
+    _assert_same_state(straight, resumed, exact=True)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="the CUDA graph needs a GPU")
+@pytest.mark.parametrize("memory", ["feedforward", "gru"])
+def test_cuda_graph_update_matches_eager_and_rsl_rl(memory: str) -> None:
+    """Three eager minibatches, then the captured graph; twice, so the second update only replays. The second
+    update of both fast variants runs with any host sync an error: all of it stays on the device. RND is rsl-rl's
+    where no trajectory is padded: feedforward."""
+    alter = recurrent("gru") if memory == "gru" else None
+    graph, eager, stock = (_algorithm("PPO", fast_update=fast, rnd=True, device="cuda", cuda_graph=captured,
+                                      alter=alter) for fast, captured in ((True, True), (True, False), (False, False)))
+    assert graph.use_cuda_graph and not eager.use_cuda_graph
+    for second in (False, True):
+        for alg in (graph, eager, stock):
+            _rollout(alg)
+            torch.manual_seed(2)  # the minibatch permutation
+            if second and alg.fast_update:
+                torch.cuda.synchronize()
+                torch.cuda.set_sync_debug_mode("error")
+                try:
+                    means = alg.update_on_device()
+                finally:
+                    torch.cuda.set_sync_debug_mode("default")
+                alg.learning_rate = float(means[-1])
+            else:
+                alg.update()
+        assert graph._graph is not None
+        _assert_same_state(graph, stock, with_rnd=alter is None)
+        _assert_same_state(graph, eager)
