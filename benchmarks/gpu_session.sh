@@ -21,7 +21,10 @@
 #      install-kit.sh: this script sets PYTHONPATH itself.
 # Every stage fits the call's deadline (DEADLINE_S, default 560 s of the 600 a call may run), and `pack` runs on
 # exit, so a call cut short by its own timeouts still returns what it has. Logs gather in /tmp/gpu/logs.
-#   cudatest the CUDA PPO test alone: the graph's capture, and its replay under torch's sync checking
+#   cudatest the CUDA PPO test alone: the graph's capture, and its replay under torch's sync checking (feedforward
+#            and GRU)
+#   grubench ppo_update_bench.py's GRU adversary at 4096 envs (rsl-rl's recurrent update, FastPPO's eager and its
+#            CUDA graph with TF32): collection and update seconds an iteration, into ppo_update_gru.json
 #   checks   the GPU checks, once per GPU kind: cudatest, then bench.py's three tasks (fast and stock update) at
 #            4096 envs
 #   sbs      2 and 4 Stage I processes side by side at 4096 envs, and one at 8192: aggregate env-steps/s (all
@@ -60,8 +63,9 @@ for r in ${ROWS:-}; do
     || bad "ROWS entry '$r' is not table:row:seed[:root]: write it like table5:baseline:1 or table4:full:2:results/campaign-tuned"
 done
 case ${EVAL_SET:-stage1} in stage1|table5) ;; *) bad "EVAL_SET=$EVAL_SET is neither stage1 nor table5: set one, or unset it for stage1" ;; esac
-for stage in "$@"; do case $stage in cudatest|checks|sbs|paper|factors|eval|cache|pack) ;;
-  *) bad "unknown stage '$stage': choose from cudatest checks sbs paper factors eval cache pack, one word each" ;; esac; done
+for stage in "$@"; do case $stage in cudatest|grubench|checks|sbs|paper|factors|eval|cache|pack) ;;
+  *) bad "unknown stage '$stage': choose from cudatest grubench checks sbs paper factors eval cache pack, one word each" ;;
+esac; done
 read -rd '' -a eval_policies <<< "${EVAL_POLICIES:-}"  # every line's words, and no glob expanded
 if [[ " $* " == *" eval "* ]]; then
   (( ${#eval_policies[@]} % 2 == 0 )) || bad "EVAL_POLICIES has ${#eval_policies[@]} word(s): give name and checkpoint pairs, like EVAL_POLICIES=\"paper results/campaign/stage1/seed1/model_1999.pt\""
@@ -127,11 +131,16 @@ PY
 }
 cuda_test() {  # the CUDA PPO test: the graph's capture, and its replay under torch's sync checking
   nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
-  timeout 120 python3 -m pytest -q -p no:cacheprovider tests/test_ppo.py -k cuda > "$L/ppo_cuda_test.log" 2>&1
+  timeout 120 python3 -m pytest -q -p no:cacheprovider tests/test_ppo_recurrent.py -k cuda > "$L/ppo_cuda_test.log" 2>&1
   tail -3 "$L/ppo_cuda_test.log"
 }
 for stage in "$@"; do case $stage in
   cudatest) cuda_test ;;
+  grubench)
+    timeout "$(left 30)" python3 benchmarks/ppo_update_bench.py --device cuda --envs 4096 --iters 4 \
+      --stages stage2_gru --variants stock fast_eager fast_graph_tf32 --out "$L/ppo_update_gru.json" \
+      > "$L/ppo_update_gru.log" 2>&1
+    cp "$L/ppo_update_gru.json" "$OUT/" 2>/dev/null; tail -4 "$L/ppo_update_gru.log" ;;
   checks)
     cuda_test
     timeout "$(left 30)" python3 scripts/bench.py --device cuda --num-envs 4096 --steps 100 --iterations 4 \

@@ -41,7 +41,7 @@ class PPOCfg:
     """warpadv.learning.ppo.FastPPO's update: no host sync per minibatch (off: rsl-rl-lib's own update)."""
     cuda_graph: bool = False
     """With fast_update on cuda: each minibatch step replays one captured CUDA graph (off until
-    tests/test_ppo.py's cuda test has passed on a GPU)."""
+    tests/test_ppo_recurrent.py's cuda test has passed on a GPU)."""
     tf32: bool = False
     """With fast_update on cuda: TF32 matmuls, for the whole process."""
 
