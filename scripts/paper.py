@@ -9,7 +9,7 @@
     python scripts/paper.py results [--root DIR]     # Table IV from the adversaries' curves, mean ± std over seeds
     python scripts/paper.py tidy [--root DIR]        # curves.csv and the newest checkpoint only, after a killed chunk
     python scripts/paper.py victim --report RESULTS_JSON [--root DIR]   # judge Stage I as the campaign's victim
-    python scripts/paper.py park --keep ROW|FOLDER... [--root DIR]   # finished checkpoints out of the carried tree
+    python scripts/paper.py park --keep ROW|FOLDER... [--root DIR] [--carry]   # checkpoints out of the carried tree
     python scripts/paper.py unpark [--keep ROW|FOLDER...] [--root DIR]   # back from git history (all without --keep)
     python scripts/paper.py unpack CALL_DIR     # a device call's return (gpu_session.sh pack) into this tree
     python scripts/paper.py evaluate --out DIR [--root DIR] [--rows ROW...] [--device cpu] [--unfinished] [--no-resume]
@@ -30,7 +30,9 @@ Task flags (--num-envs, --iterations, --device, --seed, --victim,
 records its reward set (default paper, Table II) and every later stage of it inherits that set.
 park and unpark stage their changes for the commit that follows: a parked checkpoint lives in git history,
 recorded in ROOT/parked.json, and a row that needs it unparks it first. --keep takes rows (table5:ours:1:
-what its stages train on) and folders under the root (finetune: every finetune).
+what its stages train on) and folders under the root (finetune: every finetune). park --carry parks the kept runs in
+progress too and copies them into ROOT/.parked (git-ignored): the kit calls carry the smaller tree, the training calls
+name ROOT/.parked in their carry, and a device without git's history restores them from there.
 kernel-cache trains every row for one iteration on the CPU (but one that loads an earlier row's modules: the share
 rows, as their table5 rows) and compiles each Warp module it loads for the H100's sm_90 too: carry the tgz with the
 last kit part, and a fresh device machine loads what it would compile.
@@ -103,14 +105,21 @@ def victim(report: str, root: str = "logs/paper") -> None:
     print(ledger.victim_line(experiments.judge_victim(_campaign_root(root), report)))
 
 
-def park(keep: tuple[str, ...] = (), root: str = "logs/paper") -> None:
+def park(keep: tuple[str, ...] = (), root: str = "logs/paper", carry: bool = False) -> None:
     """Take out of the tree every finished run's checkpoint that the --keep rows and folders do not need (it stays in
-    git history, recorded in ROOT/parked.json), and print what the tree that travels to a device weighs now."""
+    git history, recorded in ROOT/parked.json), and print what the tree that travels to a device weighs now. --carry:
+    the kept runs in progress too, copied into ROOT/.parked, which the training calls carry."""
     if not keep:
         raise UserError("park needs --keep: the rows the next device calls run (like table5:ours:1) or folders, so "
                         "that what they train on stays in the tree")
-    for path in experiments.park(_campaign_root(root), keep):
+    root_dir = _campaign_root(root)
+    for path in experiments.park(root_dir, keep, carry):
         print(f"parked {path}")
+    carried = root_dir / parking.CARRIED
+    if carry and carried.is_dir():
+        mib = sum(f.stat().st_size for f in carried.iterdir()) / 2**20
+        print(f"{carried}: {mib:.1f} MiB that the training calls carry (carry [\"{carried}\", ...]); the kit calls "
+              "need not")
     _travel_line(root)
 
 

@@ -192,3 +192,37 @@ def test_each_stage_restores_only_what_it_trains_on(campaign: Path) -> None:
     # asked before the restore: a parked adversary is no file yet, and that is no error here
     assert chunks.would_train(["--task", "finetune", "--log-dir", str(root / "finetune/shi/seed1"), "--adversary",
                                str(root / "adversary/shi/seed1/model_9.pt")])
+
+
+def test_park_carry_parks_the_kept_runs_in_progress_and_a_device_restores_them_from_the_carried_copies(
+        campaign: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
+    in_progress = campaign / "adversary/no_rnd/seed1/model_1.pt"
+    data = in_progress.read_bytes()
+    parked = experiments.park(campaign, ["table5:no_rnd:1"], carry=True)
+    # the finished runs no_rnd's row does not train on, then its own run in progress; the victim stays
+    assert parked == ["adversary/full/seed1/model_3.pt", "adversary/shi/seed1/model_3.pt",
+                      "finetune/ours/seed1/model_3.pt", "adversary/no_rnd/seed1/model_1.pt"]
+    assert not in_progress.exists() and (campaign / "stage1/seed1/model_3.pt").exists()
+    blob = parking.read_parked(campaign)["adversary/no_rnd/seed1/model_1.pt"]["blob"]
+    assert [f.name for f in (campaign / parking.CARRIED).iterdir()] == [blob]
+    assert (campaign / parking.CARRIED / blob).read_bytes() == data
+    _git(Path.cwd(), "commit", "-qm", "park, carried")
+    device = tmp_path_factory.mktemp("device")  # a device call: the tree and the carried folder, no git history
+    shutil.copytree(campaign, device / "camp", ignore=shutil.ignore_patterns(parking.CARRIED))
+    with pytest.raises(UserError, match=r"or carry .*device.*/camp/\.parked \(`paper.py park --carry` writes it\)"):
+        parking.restore(device / "camp", experiments.needs("table5", "no_rnd", device / "camp"))
+    shutil.copytree(campaign / parking.CARRIED, device / "camp" / parking.CARRIED)
+    (device / "camp" / parking.CARRIED / blob).write_bytes(data[:-1] + b"x")  # a copy torn in transit is refused
+    with pytest.raises(UserError, match="git history lacks them"):
+        parking.restore(device / "camp", experiments.needs("table5", "no_rnd", device / "camp"))
+    (device / "camp" / parking.CARRIED / blob).write_bytes(data)
+    restored = parking.restore(device / "camp", experiments.needs("table5", "no_rnd", device / "camp"))
+    assert restored == ["adversary/no_rnd/seed1/model_1.pt"]
+    assert (device / "camp/adversary/no_rnd/seed1/model_1.pt").read_bytes() == data
+    assert parking.restore(device / "camp", experiments.needs("table5", "no_rnd", device / "camp")) == []
+    # parked again for Shi's row: its adversary, parked above, is carried now, and no_rnd's copy leaves
+    experiments.park(campaign, ["table5:shi:1"], carry=True)
+    shi = parking.read_parked(campaign)["adversary/shi/seed1/model_3.pt"]["blob"]
+    assert [f.name for f in (campaign / parking.CARRIED).iterdir()] == [shi]
+    assert parking.unpark(campaign, [campaign / "adversary/no_rnd"]) == ["adversary/no_rnd/seed1/model_1.pt"]
+    assert in_progress.read_bytes() == data

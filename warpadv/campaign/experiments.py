@@ -327,11 +327,17 @@ def keep_dirs(root: str | Path, keep: Sequence[str]) -> list[Path]:
     return dirs
 
 
-def park(root: str | Path, keep: Sequence[str]) -> list[str]:
-    """Park the checkpoint of every finished run under root that the rows or folders of `keep` do not need."""
-    kept = keep_dirs(root, keep)
-    return parking.park(root, kept, [Path(root) / e["run"] / f"seed{e['seed']}" for e in ledger.ledger(root)
-                                     if e["finished"] and not e["parked"]])
+def park(root: str | Path, keep: Sequence[str], carry: bool = False) -> list[str]:
+    """Park the checkpoint of every finished run under root that the rows or folders of `keep` do not need; with
+    `carry`, the kept runs in progress too, and every kept run's parked checkpoint is copied into ROOT/.parked for
+    the training calls to carry."""
+    kept, runs = keep_dirs(root, keep), [(Path(root) / e["run"] / f"seed{e['seed']}", e) for e in ledger.ledger(root)]
+    parked = parking.park(root, kept, [run for run, e in runs if e["finished"] and not e["parked"]])
+    if carry:
+        parked += parking.park(root, [], [run for run, e in runs if not (e["finished"] or e["parked"])
+                                          and parking.kept(run, kept)])
+        parking.carry_copies(root, [run for run, _ in runs if parking.kept(run, kept)])
+    return parked
 
 
 def still_to_run(root: str | Path, seed: int = VICTIM_SEED) -> dict[str, list[str]]:

@@ -6,6 +6,11 @@ committed as it is) out of the tree with `git rm` and records its blob and commi
 writes it back from git's objects and stages it, so the commit that follows brings it back unchanged (the same
 blob: the repository does not grow). The ledger shows a parked checkpoint where it lives, and a row that needs one
 restores it first where git is at hand (`restore`), or says in one line what to run where it is not (a device).
+
+The runs the next calls train (in progress, with their Adam moments: 18–21 MB a memory row) can leave the tree too,
+so that a fresh machine's kit calls carry larger parts: `carry_copies` writes each one's parked blob into
+ROOT/.parked (git-ignored), which the training calls name in their carry, and where git's history is missing `restore`
+takes them from there.
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ from ..errors import UserError
 
 PARKED = "parked.json"
 """ROOT/parked.json: each parked checkpoint's path (relative to the root) -> its blob, commit, bytes and date."""
+CARRIED = ".parked"
+"""ROOT/.parked/<blob>: copies of parked checkpoints that a device call carries (git-ignored)."""
 CALL_CARRY_MIB = 63
 """What one device call may carry, tree and kit part together, with 1 MiB of the 64 to spare (calls of 63.7 MiB
 went through on 2026-12-24, FINDINGS 36)."""
@@ -76,7 +83,8 @@ def parked_in(root: str | Path, run: Path) -> tuple[str, dict] | None:
     return found[-1] if found else None
 
 
-def _kept(run: Path, keep: Iterable[Path]) -> bool:
+def kept(run: Path, keep: Iterable[Path]) -> bool:
+    """Whether the run folder is one of `keep` or lies under one."""
     return any(run == k or k in run.parents for k in keep)
 
 
@@ -87,7 +95,7 @@ def park(root: str | Path, keep: Iterable[str | Path], finished_runs: Iterable[P
     root = Path(root).resolve()
     keep = [Path(k).resolve() for k in keep]
     head = _git(root, "rev-parse", "HEAD")
-    chosen = [c for run in sorted(Path(r).resolve() for r in finished_runs) if not _kept(run, keep)
+    chosen = [c for run in sorted(Path(r).resolve() for r in finished_runs) if not kept(run, keep)
               for c in sorted(run.glob("model_*.pt")) if not c.is_symlink()]  # a link to a shipped copy weighs nothing
     for checkpoint in chosen:  # every one checked before any leaves: a refusal leaves the tree as it was
         if not _git(root, "ls-files", "--", str(checkpoint)) or _git(root, "status", "--porcelain", "--",
@@ -117,21 +125,17 @@ def unpark(root: str | Path, runs: Iterable[str | Path] | None = None) -> list[s
     records, restored = read_parked(root), []
     for rel, record in list(records.items()):
         path = root / rel
-        if wanted is not None and not _kept(path.parent, wanted):
+        if wanted is not None and not kept(path.parent, wanted):
             continue
         if any(path.parent.glob("model_*.pt")):  # trained afresh since it was parked: the record is stale
             del records[rel]
             continue
         data = _git(root, "cat-file", "blob", record["blob"], text=False)
-        if len(data) != record["bytes"] or (len(record["blob"]) == 40 and hashlib.sha1(
-                b"blob %d\0" % len(data) + data).hexdigest() != record["blob"]):
+        if not _is_parked(data, record):
             in_repo = path.relative_to(Path(_git(root, "rev-parse", "--show-toplevel"))).as_posix()
             raise UserError(f"git's blob {record['blob']} is not {rel} as it was parked: restore it by hand "
                             f"(git show {record['commit'][:12]}:{in_repo} > {in_repo})")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_name(path.name + ".partial")
-        partial.write_bytes(data)
-        partial.replace(path)
+        _write(path, data)
         _git(root, "add", "--", str(path))
         del records[rel]
         restored.append(rel)
@@ -140,9 +144,40 @@ def unpark(root: str | Path, runs: Iterable[str | Path] | None = None) -> list[s
     return restored
 
 
+def _is_parked(data: bytes, record: dict) -> bool:
+    """Whether `data` is the checkpoint as it was parked: its size and, for git's sha1 ids, its blob id."""
+    return len(data) == record["bytes"] and (len(record["blob"]) != 40 or hashlib.sha1(
+        b"blob %d\0" % len(data) + data).hexdigest() == record["blob"])
+
+
+def _write(path: Path, data: bytes) -> None:
+    """Write whole or not at all: a kill mid-way leaves a .partial, never a torn checkpoint."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    partial.write_bytes(data)
+    partial.replace(path)
+
+
+def carry_copies(root: str | Path, runs: Iterable[str | Path]) -> list[str]:
+    """Write ROOT/.parked/<blob> for the parked checkpoint of each run folder given, from git's objects, and drop
+    the copies no such checkpoint names any more. Returns the parked paths it holds, relative to the root."""
+    root = Path(root).resolve()
+    carried = root / CARRIED
+    wanted = {rel: record for run in runs if (found := parked_in(root, Path(run))) for rel, record in [found]}
+    for rel, record in wanted.items():
+        copy = carried / record["blob"]
+        if not (copy.is_file() and _is_parked(copy.read_bytes(), record)):
+            _write(copy, _git(root, "cat-file", "blob", record["blob"], text=False))
+    blobs = {record["blob"] for record in wanted.values()}
+    for stale in (f for f in carried.glob("*") if f.name not in blobs) if carried.is_dir() else ():
+        stale.unlink()
+    return sorted(wanted)
+
+
 def restore(root: str | Path, runs: Iterable[Path]) -> list[str]:
     """Make sure the checkpoints of these run folders are in the tree before a row trains on them: unpark them
-    where git's history is at hand, else stop in one line that says what to run where it is."""
+    where git's history is at hand, else write them from the copies a call carried (ROOT/.parked), else stop in
+    one line that says what to run where it is."""
     root = Path(root)
     missing = [p for run in runs if (p := parked_in(root, run))]
     if not missing:
@@ -151,11 +186,17 @@ def restore(root: str | Path, runs: Iterable[Path]) -> list[str]:
         for _, record in missing:
             _git(root, "cat-file", "-e", record["blob"])
     except UserError:
+        copies = [root / CARRIED / record["blob"] for _, record in missing]
+        if all(c.is_file() and _is_parked(c.read_bytes(), r) for c, (_, r) in zip(copies, missing)):
+            for copy, (rel, _) in zip(copies, missing):  # a device's tree, without git: the record stays
+                _write(root / rel, copy.read_bytes())
+            return [rel for rel, _ in missing]
         names = " ".join(str(Path(p).parent) for p, _ in missing)
         commits = ", ".join(sorted({r["commit"][:12] for _, r in missing}))
         raise UserError(f"{', '.join(p for p, _ in missing)} parked (in commit {commits}) and this checkout's git "
                         f"history lacks them: run `python scripts/paper.py unpark --root {root} --keep {names}` in the "
-                        "repository before the call") from None
+                        f"repository before the call, or carry {root / CARRIED} (`paper.py park --carry` writes it)"
+                        ) from None
     return unpark(root, [root / Path(p).parent for p, _ in missing])
 
 
