@@ -325,7 +325,8 @@ def test_play_fallback_frames_follow_the_base_without_gl():
 
 def test_report_builds_with_tiny_settings(victim, tmp_path, capsys):
     results = report({"tiny_victim": victim}, tmp_path, tiny=True)
-    metrics = {"attack_clean", "min_push", "random_push", "tracking", "stairs", "sim_to_sim_unseen", "sim_to_sim_flat"}
+    metrics = {"attack_clean", "min_push", "random_push", "tracking", "stairs", "stairs_low", "sim_to_sim_unseen",
+               "sim_to_sim_flat"}
     assert set(results["tiny_victim"]) == metrics
     progress = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[tiny_victim] ")]
     assert len(progress) == len(metrics)  # a line per metric as it finishes
@@ -382,7 +383,8 @@ def test_min_push_ratios_are_to_the_first_policy():
 def test_a_report_without_sim_to_sim_leaves_its_rows_out(victim, tmp_path):
     """--budget.sim2sim-trials 0, for a GPU call: the CPU's plain-MuJoCo runs are skipped, the rest is whole."""
     results = report({"tiny_victim": victim}, tmp_path, budget=replace(TINY, sim2sim_trials=0))
-    assert set(results["tiny_victim"]) == {"attack_clean", "min_push", "random_push", "tracking", "stairs"}
+    assert set(results["tiny_victim"]) == {"attack_clean", "min_push", "random_push", "tracking", "stairs",
+                                           "stairs_low"}
     md = (tmp_path / "report.md").read_text()
     ours = md.split("## The paper's numbers")[0]
     assert "Stairs success rate" in ours and "Sim-to-sim" not in ours and (tmp_path / "summary.png").is_file()

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..errors import UserError
+from ..simulation.terrain import TerrainCfg
 
 
 def check_push_ramp(increment: float, largest: float, flags: tuple[str, str] = ("--increment", "--max-speed")) -> None:
@@ -25,6 +26,9 @@ def check_random_push(push_range: float, pushes: int, flags: tuple[str, str] = (
                         f"and {flags[1]} {pushes}: give a positive {flags[0]} and {flags[1]} {fewest}")
 
 
+STAIRS_LEVELS = TerrainCfg.num_levels
+
+
 @dataclass
 class Budget:
     """Sizes of the report's runs."""
@@ -42,6 +46,10 @@ class Budget:
     random_pushes: int = 20
     """Random pushes per robot, push_interval_s apart; 0 leaves that reading out."""
     stairs_time_s: float = 20.0
+    stairs_low_level: int | None = 3
+    """A second stairs reading, at this curriculum level (3: 10 cm steps), beside Fig. 3's level 6 (15 cm): level 6
+    reads the tail of what these policies climb, and the lower steps part them less and agree between one run's
+    checkpoints (FINDINGS 55); None leaves it out."""
     sim2sim_trials: int = 15
     """Plain-MuJoCo trials per terrain; 0 leaves sim-to-sim and attack transfer out (they run on the CPU, so a
     GPU call skips them and the CPU runs them apart)."""
@@ -53,6 +61,10 @@ class Budget:
             raise UserError(f"report budget num_envs={self.num_envs}, sim2sim_trials={self.sim2sim_trials}: give "
                             "--budget.num-envs 1 or more and --budget.sim2sim-trials 0 or more (0 skips sim-to-sim)")
         check_push_ramp(self.push_increment, self.push_max, ("--budget.push-increment", "--budget.push-max"))
+        if self.stairs_low_level is not None and not 0 <= self.stairs_low_level < STAIRS_LEVELS:
+            raise UserError(f"report budget stairs_low_level={self.stairs_low_level}: give --budget.stairs-low-level "
+                            f"from 0 to {STAIRS_LEVELS - 1} (the terrain's curriculum levels; 6 is Fig. 3's own), or "
+                            "None to leave that reading out")
         if self.random_pushes < 0:
             raise UserError(f"report budget random_pushes={self.random_pushes}: give --budget.random-pushes 0 or more "
                             "(0 skips the random reading)")

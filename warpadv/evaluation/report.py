@@ -52,6 +52,7 @@ ROWS = [  # (key, label); Table IV's form first: the paper's values are counts p
     ("stairs_success", "Stairs success rate"),
     ("stairs_time", "Stairs time to top [s]"),
     ("stairs_hesitation", "Stairs hesitation [s]"),
+    ("stairs_low_success", "Stairs success rate, lower steps (budget stairs_low_level)"),
     ("sim2sim_unseen", "Sim-to-sim falls, unseen terrain, malicious commands (Sec. IV-D)"),
     ("sim2sim_flat", "Sim-to-sim falls, flat ground, malicious commands"),
 ]
@@ -89,6 +90,8 @@ def _summary_row(r: dict) -> dict[str, str]:
         **({"stairs_success": _fmt(st["success_rate"]),
             "stairs_time": _fmt(st["time_to_top_s"]["mean"], st["time_to_top_s"]["std"]),
             "stairs_hesitation": _fmt(st["hesitation_s"]["mean"], st["hesitation_s"]["std"])} if st else {}),
+        **({"stairs_low_success": f"{_fmt(low['success_rate'])} at {low['step_height'] * 100:.3g} cm"}
+           if (low := r.get("stairs_low")) else {}),
         **{f"sim2sim_{t}": f"{r[f'sim_to_sim_{t}']['falls']} / {r[f'sim_to_sim_{t}']['trials']}" for t in SIM_TERRAINS
            if f"sim_to_sim_{t}" in r},
     }
@@ -228,6 +231,9 @@ def _saved(out: Path, settings: dict) -> dict:
     if "settings" not in saved or "digests" not in saved:
         raise UserError(f"{path} was written by a report that recorded no settings or file digests: {afresh}; "
                         "nothing was run")
+    # A budget field added since the folder was written adds a metric and changes none: read as it is now, so that
+    # the resumed report keeps what the folder holds and runs the new metric for each policy.
+    saved["settings"]["budget"] = {**settings["budget"], **saved["settings"].get("budget", {})}
     if saved["settings"] != settings:
         differ = sorted(k for k in settings if saved["settings"].get(k) != settings[k])
         raise UserError(f"{path} was written with other settings ({', '.join(differ)}): {afresh}, or give the same "
@@ -304,6 +310,9 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
             **({"stairs": ("stairs", lambda: stairs(path, b.num_envs, device, time_limit_s=b.stairs_time_s,
                                                     victim_spec=victim_spec))}
                if victim.spec.reads("height_scan") else {}),
+            **({"stairs_low": ("stairs", lambda: stairs(path, b.num_envs, device, level=b.stairs_low_level,
+                                                        time_limit_s=b.stairs_time_s, victim_spec=victim_spec))}
+               if victim.spec.reads("height_scan") and b.stairs_low_level is not None else {}),
             **_sim_runs(name, path, victim, adversary, out, b, device, victim_spec),
         }
         if adversary is not None:
