@@ -20,7 +20,7 @@ from warpadv.attacks.spaces import AttackCfg
 from warpadv.errors import run_cli
 from warpadv.evaluation import metrics
 from warpadv.evaluation.attack_transfer import attack_transfer
-from warpadv.evaluation.budget import Budget
+from warpadv.evaluation.budget import FIG3_STAIRS_LEVEL, Budget
 from warpadv.evaluation.report import report as write_report
 from warpadv.evaluation.sim2sim import SimTerrain, sim_to_sim
 from warpadv.learning.train import resolve_device
@@ -78,7 +78,7 @@ def tracking(victim: str | None = None, out: str = "eval", device: Device = None
 
 
 def stairs(victim: str | None = None, out: str = "eval", device: Device = None, num_envs: int = 240,
-           terrain: str = "stairs_up", level: int = 6, time_limit_s: float = 20.0, seed: int = 0,
+           terrain: str = "stairs_up", level: int = FIG3_STAIRS_LEVEL, time_limit_s: float = 20.0, seed: int = 0,
            victim_spec: str = "warpadv") -> str:
     """Stairs success rate, time to the top and hesitation at a constant 0.5 m/s forward command."""
     return _write(out, "stairs", metrics.stairs(

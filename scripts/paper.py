@@ -120,6 +120,9 @@ def park(keep: tuple[str, ...] = (), root: str = "logs/paper", carry: bool = Fal
         mib = sum(f.stat().st_size for f in carried.iterdir()) / 2**20
         print(f"{carried}: {mib:.1f} MiB that the training calls carry (carry [\"{carried}\", ...]); the kit calls "
               "need not")
+        if (whole := mib + parking.travelling_mib(root)) > parking.CALL_CARRY_MIB:
+            print(f"warning: the tree and {carried} make {whole:.1f} MiB, more than the {parking.CALL_CARRY_MIB} MiB "
+                  "a call carries: --keep fewer rows in progress")
     _travel_line(root)
 
 

@@ -199,9 +199,9 @@ def test_park_carry_parks_the_kept_runs_in_progress_and_a_device_restores_them_f
     in_progress = campaign / "adversary/no_rnd/seed1/model_1.pt"
     data = in_progress.read_bytes()
     parked = experiments.park(campaign, ["table5:no_rnd:1"], carry=True)
-    # the finished runs no_rnd's row does not train on, then its own run in progress; the victim stays
-    assert parked == ["adversary/full/seed1/model_3.pt", "adversary/shi/seed1/model_3.pt",
-                      "finetune/ours/seed1/model_3.pt", "adversary/no_rnd/seed1/model_1.pt"]
+    # the finished runs no_rnd's row does not train on, and its own run in progress; the victim stays
+    assert parked == ["adversary/full/seed1/model_3.pt", "adversary/no_rnd/seed1/model_1.pt",
+                      "adversary/shi/seed1/model_3.pt", "finetune/ours/seed1/model_3.pt"]
     assert not in_progress.exists() and (campaign / "stage1/seed1/model_3.pt").exists()
     blob = parking.read_parked(campaign)["adversary/no_rnd/seed1/model_1.pt"]["blob"]
     assert [f.name for f in (campaign / parking.CARRIED).iterdir()] == [blob]
@@ -213,7 +213,8 @@ def test_park_carry_parks_the_kept_runs_in_progress_and_a_device_restores_them_f
         parking.restore(device / "camp", experiments.needs("table5", "no_rnd", device / "camp"))
     shutil.copytree(campaign / parking.CARRIED, device / "camp" / parking.CARRIED)
     (device / "camp" / parking.CARRIED / blob).write_bytes(data[:-1] + b"x")  # a copy torn in transit is refused
-    with pytest.raises(UserError, match="git history lacks them"):
+    with pytest.raises(UserError, match=r"carried, but not the checkpoint as it was parked: run `python "
+                                        r"scripts/paper.py park --carry`"):
         parking.restore(device / "camp", experiments.needs("table5", "no_rnd", device / "camp"))
     (device / "camp" / parking.CARRIED / blob).write_bytes(data)
     restored = parking.restore(device / "camp", experiments.needs("table5", "no_rnd", device / "camp"))
@@ -226,3 +227,18 @@ def test_park_carry_parks_the_kept_runs_in_progress_and_a_device_restores_them_f
     assert [f.name for f in (campaign / parking.CARRIED).iterdir()] == [shi]
     assert parking.unpark(campaign, [campaign / "adversary/no_rnd"]) == ["adversary/no_rnd/seed1/model_1.pt"]
     assert in_progress.read_bytes() == data
+
+
+def test_a_run_with_several_checkpoints_keeps_the_record_of_its_newest(campaign: Path) -> None:
+    """model_10 sorts before model_9 as text: the record kept must be the newest by iteration, whatever the names."""
+    run = campaign / "adversary/no_rnd/seed1"
+    _save(run / "model_9.pt", b"newer")
+    _save(run / "model_10.pt", b"newest")
+    _git(Path.cwd(), "add", "-A")
+    _git(Path.cwd(), "commit", "-qm", "a second checkpoint")
+    parked = experiments.park(campaign, ["adversary/no_rnd"], carry=True)
+    assert [p for p in parked if p.startswith("adversary/no_rnd")] == [
+        "adversary/no_rnd/seed1/model_1.pt", "adversary/no_rnd/seed1/model_9.pt",
+        "adversary/no_rnd/seed1/model_10.pt"]
+    assert [p for p in parking.read_parked(campaign) if p.startswith("adversary/no_rnd")] == [
+        "adversary/no_rnd/seed1/model_10.pt"]

@@ -11,7 +11,7 @@ from rsl_rl.utils import split_and_pad_trajectories
 from tensordict import TensorDict
 from test_ppo import _algorithm, _assert_same_state, _rollout, _rollout_and_update, _through_bytes, host_reads
 
-from warpadv.learning.ppo import FastPPO, unrolled_latent
+from warpadv.learning.ppo import FastPPO, unrollable, unrolled_latent
 
 
 def recurrent(rnn_type: str, layers: int = 1, models: tuple[str, ...] = ("actor", "critic")):
@@ -43,6 +43,26 @@ def test_the_unrolled_rnn_gives_rsl_rls_latents_over_split_trajectories(rnn_type
     latent = unrolled_latent(model, obs, starts, [s.transpose(1, 2) for s in saved])
     assert latent.shape == expected.shape == (steps, envs, 7)
     torch.testing.assert_close(latent, expected, rtol=1e-5, atol=1e-6)
+
+
+class OwnLatent(RNNModel):
+    def get_latent(self, obs, masks=None, hidden_state=None):
+        return super().get_latent(obs, masks, hidden_state) * 2.0
+
+
+def test_a_recurrent_model_the_unroll_does_not_cover_keeps_rsl_rls_update() -> None:
+    """Another latent (a subclass's own get_latent) or an RNN rsl-rl does not build (dropout, both directions): the
+    unrolled GRU would train another model, so FastPPO refuses its update for these, as rsl-rl's stays right."""
+    obs = TensorDict({"policy": torch.zeros(3, 4)}, batch_size=[3])
+    def model(cls=RNNModel, **rnn):
+        m = cls(obs, {"actor": ["policy"]}, "actor", 2, hidden_dims=[8], rnn_type="gru", rnn_hidden_dim=5)
+        if rnn:
+            m.rnn.rnn = torch.nn.GRU(4, 5, **rnn)
+        return m
+    assert unrollable(model()) and unrollable(model(num_layers=2))
+    assert not unrollable(model(OwnLatent))
+    assert not unrollable(model(num_layers=2, dropout=0.5)) and not unrollable(model(bidirectional=True))
+    assert unrollable(torch.nn.Linear(2, 2))  # not recurrent: the feedforward update's
 
 
 def _recurrent_pair(alter, rnd: bool = False, done_rate: float = 0.2):

@@ -47,6 +47,12 @@ def test_the_report_reads_the_stairs_at_two_heights_and_resumes_a_folder_written
     del saved["settings"]["budget"]["stairs_low_level"]
     del saved["results"]["tiny_victim"]["stairs_low"]
     path.write_text(json.dumps(saved))
+    other = {**saved, "settings": {**saved["settings"], "budget": {
+        k: v for k, v in saved["settings"]["budget"].items() if k != "random_pushes"}}}
+    path.write_text(json.dumps(other))  # a field missing that is no added metric's: other settings, refused
+    with pytest.raises(UserError, match=r"other settings \(budget\)"):
+        report({"tiny_victim": victim}, tmp_path, budget=budget, resume=True)
+    path.write_text(json.dumps(saved))
     resumed = report({"tiny_victim": victim}, tmp_path, budget=budget, resume=True)["tiny_victim"]
     assert levels == [6, 3, 3]  # the new reading alone ran
     assert {k: v for k, v in resumed.items() if k != "stairs_low"} == {
@@ -54,6 +60,7 @@ def test_the_report_reads_the_stairs_at_two_heights_and_resumes_a_folder_written
     assert json.loads(path.read_text())["settings"]["budget"]["stairs_low_level"] == 3
     assert "stairs_low" not in report({"tiny_victim": victim}, tmp_path / "one", budget=replace(
         budget, stairs_low_level=None))["tiny_victim"] and levels == [6, 3, 3, 6]
-    with pytest.raises(UserError, match=r"give --budget.stairs-low-level from 0 to 9 .* or None"):
-        report({"tiny_victim": victim}, tmp_path / "refused", budget=replace(budget, stairs_low_level=10))
+    for level in (-1, 6):
+        with pytest.raises(UserError, match=r"give --budget.stairs-low-level from 0 to 5 \(steps lower than Fig. 3's"):
+            report({"tiny_victim": victim}, tmp_path / "refused", budget=replace(budget, stairs_low_level=level))
     assert not (tmp_path / "refused").exists()

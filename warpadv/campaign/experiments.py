@@ -331,11 +331,11 @@ def park(root: str | Path, keep: Sequence[str], carry: bool = False) -> list[str
     """Park the checkpoint of every finished run under root that the rows or folders of `keep` do not need; with
     `carry`, the kept runs in progress too, and every kept run's parked checkpoint is copied into ROOT/.parked for
     the training calls to carry."""
-    kept, runs = keep_dirs(root, keep), [(Path(root) / e["run"] / f"seed{e['seed']}", e) for e in ledger.ledger(root)]
-    parked = parking.park(root, kept, [run for run, e in runs if e["finished"] and not e["parked"]])
+    kept = [d.resolve() for d in keep_dirs(root, keep)]
+    runs = [((Path(root) / e["run"] / f"seed{e['seed']}").resolve(), e) for e in ledger.ledger(root)]
+    parked = parking.park(root, [run for run, e in runs if not e["parked"] and (
+        not parking.kept(run, kept) if e["finished"] else carry and parking.kept(run, kept))])
     if carry:
-        parked += parking.park(root, [], [run for run, e in runs if not (e["finished"] or e["parked"])
-                                          and parking.kept(run, kept)])
         parking.carry_copies(root, [run for run, _ in runs if parking.kept(run, kept)])
     return parked
 

@@ -88,15 +88,15 @@ def kept(run: Path, keep: Iterable[Path]) -> bool:
     return any(run == k or k in run.parents for k in keep)
 
 
-def park(root: str | Path, keep: Iterable[str | Path], finished_runs: Iterable[Path]) -> list[str]:
-    """`git rm` the checkpoint of every finished run (finished_runs: their folders) outside the folders kept, once
-    it is committed unchanged; record where its blob lives. Folders are paths as given (relative to the working
+def park(root: str | Path, runs: Iterable[Path]) -> list[str]:
+    """`git rm` the checkpoints of these run folders, once each is committed unchanged; record where its blob lives
+    (a run's newest last, so that its record is the one kept). Folders are paths as given (relative to the working
     directory, like root). Returns the parked paths, relative to the root."""
     root = Path(root).resolve()
-    keep = [Path(k).resolve() for k in keep]
     head = _git(root, "rev-parse", "HEAD")
-    chosen = [c for run in sorted(Path(r).resolve() for r in finished_runs) if not kept(run, keep)
-              for c in sorted(run.glob("model_*.pt")) if not c.is_symlink()]  # a link to a shipped copy weighs nothing
+    chosen = [c for run in sorted(Path(r).resolve() for r in runs)
+              for c in sorted(run.glob("model_*.pt"), key=checkpoint_iteration)
+              if not c.is_symlink()]  # a link to a shipped copy weighs nothing
     for checkpoint in chosen:  # every one checked before any leaves: a refusal leaves the tree as it was
         if not _git(root, "ls-files", "--", str(checkpoint)) or _git(root, "status", "--porcelain", "--",
                                                                       str(checkpoint)):
@@ -187,7 +187,11 @@ def restore(root: str | Path, runs: Iterable[Path]) -> list[str]:
             _git(root, "cat-file", "-e", record["blob"])
     except UserError:
         copies = [root / CARRIED / record["blob"] for _, record in missing]
-        if all(c.is_file() and _is_parked(c.read_bytes(), r) for c, (_, r) in zip(copies, missing)):
+        torn = [c for c, (_, r) in zip(copies, missing) if c.is_file() and not _is_parked(c.read_bytes(), r)]
+        if torn:
+            raise UserError(f"{', '.join(map(str, torn))} carried, but not the checkpoint as it was parked: run "
+                            "`python scripts/paper.py park --carry` in the repository and carry it again") from None
+        if all(c.is_file() for c in copies):
             for copy, (rel, _) in zip(copies, missing):  # a device's tree, without git: the record stays
                 _write(root / rel, copy.read_bytes())
             return [rel for rel, _ in missing]

@@ -6,7 +6,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..errors import UserError
-from ..simulation.terrain import TerrainCfg
 
 
 def check_push_ramp(increment: float, largest: float, flags: tuple[str, str] = ("--increment", "--max-speed")) -> None:
@@ -26,7 +25,8 @@ def check_random_push(push_range: float, pushes: int, flags: tuple[str, str] = (
                         f"and {flags[1]} {pushes}: give a positive {flags[0]} and {flags[1]} {fewest}")
 
 
-STAIRS_LEVELS = TerrainCfg.num_levels
+FIG3_STAIRS_LEVEL = 6
+"""The stairs' level of the report's first reading (15 cm steps), metrics.stairs' default."""
 
 
 @dataclass
@@ -61,10 +61,10 @@ class Budget:
             raise UserError(f"report budget num_envs={self.num_envs}, sim2sim_trials={self.sim2sim_trials}: give "
                             "--budget.num-envs 1 or more and --budget.sim2sim-trials 0 or more (0 skips sim-to-sim)")
         check_push_ramp(self.push_increment, self.push_max, ("--budget.push-increment", "--budget.push-max"))
-        if self.stairs_low_level is not None and not 0 <= self.stairs_low_level < STAIRS_LEVELS:
+        if self.stairs_low_level is not None and not 0 <= self.stairs_low_level < FIG3_STAIRS_LEVEL:
             raise UserError(f"report budget stairs_low_level={self.stairs_low_level}: give --budget.stairs-low-level "
-                            f"from 0 to {STAIRS_LEVELS - 1} (the terrain's curriculum levels; 6 is Fig. 3's own), or "
-                            "None to leave that reading out")
+                            f"from 0 to {FIG3_STAIRS_LEVEL - 1} (steps lower than Fig. 3's level {FIG3_STAIRS_LEVEL}), "
+                            "or None to leave that reading out")
         if self.random_pushes < 0:
             raise UserError(f"report budget random_pushes={self.random_pushes}: give --budget.random-pushes 0 or more "
                             "(0 skips the random reading)")

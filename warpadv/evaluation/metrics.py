@@ -30,7 +30,7 @@ from ..policies.victim_spec import VictimSpec
 from ..simulation.config import CommandCfg, EnvCfg, RandomizationCfg, TerminationCfg
 from ..simulation.env import Go2Env, hold_termination_counts
 from ..simulation.terrain import TERRAIN_TYPES, TerrainCfg
-from .budget import check_push_ramp, check_random_push
+from .budget import FIG3_STAIRS_LEVEL, check_push_ramp, check_random_push
 
 Policy = Callable[[TensorDict], torch.Tensor]
 PolicyLike = Policy | str | Path
@@ -340,7 +340,7 @@ def tracking_error(policy: PolicyLike, num_envs: int = 240, steps: int = 1000, d
 
 
 def stairs(policy: PolicyLike, num_envs: int = 240, device: str = "cpu", terrain: str = "stairs_up",
-           level: int = 6, speed: float = 0.5, time_limit_s: float = 20.0, randomize: bool = True,
+           level: int = FIG3_STAIRS_LEVEL, speed: float = 0.5, time_limit_s: float = 20.0, randomize: bool = True,
            seed: int = 0, victim_spec: Spec = "warpadv") -> dict:
     """Constant forward command from identical starts (tile centre, heading +x, default pose) on a
     stairs tile: success = the base passes the outer edge of the last step before time_limit_s

@@ -217,6 +217,10 @@ def _sim_runs(name: str, path: str | Path, victim: VictimFile, adversary: str | 
     return runs
 
 
+ADDED_METRICS = ("stairs_low_level",)
+"""Budget fields that only add a metric (2026-12-25: the stairs at the lower steps)."""
+
+
 def _saved(out: Path, settings: dict) -> dict:
     """out/results.json as a resumed report reads it ({} where there is none). Refuses, in one line, one that it
     cannot go on with: unreadable, written by a report that recorded no settings, or of other settings (budget,
@@ -231,9 +235,10 @@ def _saved(out: Path, settings: dict) -> dict:
     if "settings" not in saved or "digests" not in saved:
         raise UserError(f"{path} was written by a report that recorded no settings or file digests: {afresh}; "
                         "nothing was run")
-    # A budget field added since the folder was written adds a metric and changes none: read as it is now, so that
-    # the resumed report keeps what the folder holds and runs the new metric for each policy.
-    saved["settings"]["budget"] = {**settings["budget"], **saved["settings"].get("budget", {})}
+    # A budget field of ADDED_METRICS, added since the folder was written, adds a metric and changes none: read as it
+    # is now, so that the resumed report keeps what the folder holds and runs the new metric for each policy.
+    if isinstance(budget := saved["settings"].get("budget"), dict):
+        saved["settings"]["budget"] = {**{k: settings["budget"][k] for k in ADDED_METRICS}, **budget}
     if saved["settings"] != settings:
         differ = sorted(k for k in settings if saved["settings"].get(k) != settings[k])
         raise UserError(f"{path} was written with other settings ({', '.join(differ)}): {afresh}, or give the same "

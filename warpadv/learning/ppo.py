@@ -27,7 +27,7 @@ from itertools import chain
 import torch
 import torch.nn as nn
 from rsl_rl.algorithms import PPO
-from rsl_rl.models import MLPModel
+from rsl_rl.models import MLPModel, RNNModel
 from rsl_rl.modules import RNN, EmpiricalNormalization
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
@@ -87,7 +87,8 @@ class FastPPO(PPO):
         # The minibatch gather below has no symmetry augmentation, and steps a fused Adam.
         self.fast_update = allowed(fast_update, "rsl-rl-lib's own update", {
             "the optimizer is not Adam": not isinstance(self.optimizer, torch.optim.Adam),
-            "symmetry is on": self.symmetry is not None})
+            "symmetry is on": self.symmetry is not None,
+            "a recurrent model is not one that unrolled_latent unrolls": not all(map(unrollable, self._models()))})
         self.recurrent = self.actor.is_recurrent or self.critic.is_recurrent
         if not self.fast_update:
             return
@@ -190,7 +191,7 @@ class FastPPO(PPO):
         """Copy the minibatch's rows (dim 0: transitions) or envs (dim 1: whole rollout columns) into static buffers
         (a captured graph reads fixed addresses)."""
         shape = (columns[0].shape[:dim], len(batch_idx))
-        if self._batch is None or self._batch_shape != shape:  # new minibatch size: new buffers
+        if self._batch is None or self._batch_shape != shape:  # new minibatch size (num_mini_batches): new buffers
             self._batch_shape = shape
             self._batch_buffers = [c.new_empty((*c.shape[:dim], len(batch_idx), *c.shape[dim + 1:])) for c in columns]
             keys = list(self.storage.observations.keys())
@@ -370,6 +371,16 @@ class InPlaceNormalization(EmpiricalNormalization):
         self._mean.copy_(mean)
         self._var.copy_(var)
         torch.sqrt(self._var, out=self._std)
+
+
+def unrollable(model: nn.Module) -> bool:
+    """Whether `unrolled_latent` computes the model's latent: a feedforward model, or rsl-rl's RNNModel itself (its
+    get_latent) over a one-way GRU or LSTM without dropout or projection, as rsl-rl builds them."""
+    if not getattr(model, "is_recurrent", False):
+        return True
+    rnn = getattr(getattr(model, "rnn", None), "rnn", None)
+    return (type(model).get_latent is RNNModel.get_latent and isinstance(rnn, (nn.GRU, nn.LSTM))
+            and not rnn.bidirectional and not rnn.dropout and not getattr(rnn, "proj_size", 0) and not rnn.batch_first)
 
 
 def unrolled_latent(model: nn.Module, obs: TensorDict, starts: torch.Tensor, saved: list[torch.Tensor]) -> torch.Tensor:
