@@ -187,13 +187,14 @@ def restore(root: str | Path, runs: Iterable[Path]) -> list[str]:
             _git(root, "cat-file", "-e", record["blob"])
     except UserError:
         copies = [root / CARRIED / record["blob"] for _, record in missing]
-        torn = [c for c, (_, r) in zip(copies, missing) if c.is_file() and not _is_parked(c.read_bytes(), r)]
+        data = [c.read_bytes() if c.is_file() else None for c in copies]  # each read once: 18–21 MB a memory row
+        torn = [c for c, d, (_, r) in zip(copies, data, missing) if d is not None and not _is_parked(d, r)]
         if torn:
             raise UserError(f"{', '.join(map(str, torn))} carried, but not the checkpoint as it was parked: run "
                             "`python scripts/paper.py park --carry` in the repository and carry it again") from None
-        if all(c.is_file() for c in copies):
-            for copy, (rel, _) in zip(copies, missing):  # a device's tree, without git: the record stays
-                _write(root / rel, copy.read_bytes())
+        if all(d is not None for d in data):
+            for d, (rel, _) in zip(data, missing):  # a device's tree, without git: the record stays
+                _write(root / rel, d)
             return [rel for rel, _ in missing]
         names = " ".join(str(Path(p).parent) for p, _ in missing)
         commits = ", ".join(sorted({r["commit"][:12] for _, r in missing}))

@@ -22,7 +22,7 @@ from ..policies.export import export_policy
 from ..policies.victim import VictimFile, check_victim
 from ..policies.victim_spec import resolve_spec
 from .attack_transfer import attack_transfer
-from .budget import TINY, Budget
+from .budget import FIG3_STAIRS_LEVEL, TINY, Budget
 from .metrics import Spec, attack_success, min_push_velocity, random_push_velocity, stairs, tracking_error
 from .sim2sim import SIM_TERRAINS, sim_to_sim
 
@@ -312,12 +312,10 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
                 victim_spec=victim_spec))} if b.random_pushes else {}),
             "tracking": ("tracking", lambda: tracking_error(path, b.num_envs, b.tracking_steps, device,
                                                             victim_spec=victim_spec)),
-            **({"stairs": ("stairs", lambda: stairs(path, b.num_envs, device, time_limit_s=b.stairs_time_s,
-                                                    victim_spec=victim_spec))}
-               if victim.spec.reads("height_scan") else {}),
-            **({"stairs_low": ("stairs", lambda: stairs(path, b.num_envs, device, level=b.stairs_low_level,
-                                                        time_limit_s=b.stairs_time_s, victim_spec=victim_spec))}
-               if victim.spec.reads("height_scan") and b.stairs_low_level is not None else {}),
+            **{metric: ("stairs", partial(stairs, path, b.num_envs, device, level=level, time_limit_s=b.stairs_time_s,
+                                          victim_spec=victim_spec))
+               for metric, level in (("stairs", FIG3_STAIRS_LEVEL), ("stairs_low", b.stairs_low_level))
+               if level is not None and victim.spec.reads("height_scan")},
             **_sim_runs(name, path, victim, adversary, out, b, device, victim_spec),
         }
         if adversary is not None:
