@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import sys
+import threading
 import zipfile
 from pathlib import Path
 
@@ -106,6 +107,22 @@ def test_a_row_restores_its_parked_checkpoints_where_git_is_and_says_what_to_run
     assert restored == ["adversary/full/seed1/model_3.pt", "finetune/ours/seed1/model_3.pt", "stage1/seed1/model_3.pt"]
     assert parking.restore(campaign, experiments.needs("table5", "ours", campaign)) == []
 
+
+
+def test_rows_started_side_by_side_restore_one_after_the_other(campaign: Path) -> None:
+    """Two rows restoring at once shared git's index (index.lock) and parked.json: the second waits for the first."""
+    experiments.park(campaign, ["adversary/shi"])
+    _git(Path.cwd(), "commit", "-qm", "park")
+    needs = experiments.needs("table5", "ours", campaign)
+    restored: list[list[str]] = []
+    with parking.restoring_lock(campaign):  # a row beside this one, mid-restore
+        row = threading.Thread(target=lambda: restored.append(parking.restore(campaign, needs)))
+        row.start()
+        row.join(timeout=0.5)
+        assert row.is_alive() and not (campaign / "finetune/ours/seed1/model_3.pt").exists()
+    row.join(timeout=30)
+    assert restored == [["adversary/full/seed1/model_3.pt", "finetune/ours/seed1/model_3.pt",
+                         "stage1/seed1/model_3.pt"]]
 
 def test_keep_names_rows_or_folders_and_bad_ones_in_one_line(campaign: Path) -> None:
     assert experiments.keep_dirs(campaign, ["table5:baseline", "finetune"]) == [campaign / "stage1/seed1",

@@ -15,11 +15,14 @@ takes them from there.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
+import os
 import subprocess
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import UserError
@@ -174,11 +177,30 @@ def carry_copies(root: str | Path, runs: Iterable[str | Path]) -> list[str]:
     return sorted(wanted)
 
 
+@contextmanager
+def restoring_lock(root: Path) -> Iterator[None]:
+    """One restore at a time under a root: rows that start side by side share git's index and ROOT/parked.json (on
+    2026-12-25 the second of two rows started together stopped on git's index.lock)."""
+    fd = os.open(root, os.O_RDONLY)  # a lock on the root folder itself: no lock file to ignore or clean up
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # and with it the lock
+
+
 def restore(root: str | Path, runs: Iterable[Path]) -> list[str]:
     """Make sure the checkpoints of these run folders are in the tree before a row trains on them: unpark them
     where git's history is at hand, else write them from the copies a call carried (ROOT/.parked), else stop in
     one line that says what to run where it is."""
-    root = Path(root)
+    root, runs = Path(root), list(runs)
+    if not (root / PARKED).is_file():
+        return []
+    with restoring_lock(root):  # what a row beside this one restored meanwhile is no longer missing
+        return _restore(root, runs)
+
+
+def _restore(root: Path, runs: list[Path]) -> list[str]:
     missing = [p for run in runs if (p := parked_in(root, run))]
     if not missing:
         return []
