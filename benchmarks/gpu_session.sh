@@ -26,8 +26,9 @@
 # exit, so a call cut short by its own timeouts still returns what it has. Logs gather in /tmp/gpu/logs.
 #   cudatest the CUDA PPO test alone: the graph's capture, and its replay under torch's sync checking (feedforward
 #            and GRU)
-#   grubench ppo_update_bench.py's GRU adversary at 4096 envs (rsl-rl's recurrent update, FastPPO's eager and its
-#            CUDA graph with TF32): collection and update seconds an iteration, into ppo_update_gru.json
+#   grubench ppo_update_bench.py's GRU adversary at 4096 envs (rsl-rl's recurrent update and FastPPO's CUDA graph,
+#            each with and without TF32; FastPPO's eager recurrent update is rsl-rl's on cuda, FINDINGS 60):
+#            collection and update seconds an iteration, into ppo_update_gru.json
 #   checks   the GPU checks, once per GPU kind: cudatest, then bench.py's three tasks (fast and stock update) at
 #            4096 envs
 #   sbs      2 and 4 Stage I processes side by side at 4096 envs, and one at 8192: aggregate env-steps/s (all
@@ -141,7 +142,7 @@ for stage in "$@"; do case $stage in
   cudatest) cuda_test ;;
   grubench)
     timeout "$(left 30)" python3 benchmarks/ppo_update_bench.py --device cuda --envs 4096 --iters 4 \
-      --stages stage2_gru --variants stock fast_eager fast_graph_tf32 --out "$L/ppo_update_gru.json" \
+      --stages stage2_gru --variants stock stock_tf32 fast_graph fast_graph_tf32 --out "$L/ppo_update_gru.json" \
       > "$L/ppo_update_gru.log" 2>&1
     cp "$L/ppo_update_gru.json" "$OUT/" 2>/dev/null; tail -4 "$L/ppo_update_gru.log" ;;
   checks)

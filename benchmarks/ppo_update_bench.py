@@ -137,6 +137,7 @@ def run(stage_name: str, variant: str, num_envs: int, iters: int, device: str) -
 
     c, u = median(collect[1:]), median(update[1:])
     return {"stage": stage_name, "variant": variant, "envs": num_envs, "steps": STEPS,
+            "fast_update": bool(getattr(alg, "fast_update", False)),  # where FastPPO kept rsl-rl's update, False
             "graph_captured": bool(getattr(alg, "_graph", None)), "first_update_s": round(update[0], 4),
             "collect_s": round(c, 4), "update_s": round(u, 4),
             "steps_per_s_no_physics": round(num_envs * STEPS / (c + u))}

@@ -84,20 +84,23 @@ class FastPPO(PPO):
         super().__init__(*args, **kwargs)
         without_host_syncs(*self._models())
         on_cuda = torch.device(self.device).type == "cuda"
-        # The minibatch gather below has no symmetry augmentation, and steps a fused Adam.
+        # rsl-rl's gradient all-reduce and autocast stay outside a graph; they run eager and sync-free.
+        graph_obstacles = {"the device is not cuda": not on_cuda, "training is multi-GPU": self.is_multi_gpu,
+                           "mixed precision is on": self.use_mixed_precision}
+        self.recurrent = self.actor.is_recurrent or self.critic.is_recurrent
+        # The minibatch gather below has no symmetry augmentation, and steps a fused Adam. The unroll's small kernels
+        # launched eager took 0.80 s an update on an H100 to rsl-rl's 0.46, captured 0.28 (FINDINGS 60).
         self.fast_update = allowed(fast_update, "rsl-rl-lib's own update", {
             "the optimizer is not Adam": not isinstance(self.optimizer, torch.optim.Adam),
             "symmetry is on": self.symmetry is not None,
-            "a recurrent model is not one that unrolled_latent unrolls": not all(map(unrollable, self._models()))})
-        self.recurrent = self.actor.is_recurrent or self.critic.is_recurrent
+            "a recurrent model is not one that unrolled_latent unrolls": not all(map(unrollable, self._models())),
+            "a recurrent model's unroll would run on cuda without a CUDA graph (--ppo.cuda-graph)":
+                self.recurrent and on_cuda and not (cuda_graph and not any(graph_obstacles.values()))})
         if not self.fast_update:
             return
         if tf32 and on_cuda:
             torch.backends.cuda.matmul.fp32_precision = "tf32"  # process-wide: the rollout's matmuls too
-        # rsl-rl's gradient all-reduce and autocast stay outside a graph; they run eager and sync-free.
-        self.use_cuda_graph = allowed(cuda_graph, "no CUDA graph", {
-            "the device is not cuda": not on_cuda, "training is multi-GPU": self.is_multi_gpu,
-            "mixed precision is on": self.use_mixed_precision})
+        self.use_cuda_graph = allowed(cuda_graph, "no CUDA graph", graph_obstacles)
         self._lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)
         self._optimizer_lr = self._lr.float()
         self._use_device_steps()
