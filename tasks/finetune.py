@@ -29,6 +29,11 @@ class FinetuneTask(AttackTask):
 
     iterations: int = 4000
     """The paper's Stage III length; the p_max ramp spans it."""
+    p_max_iterations: int = 0
+    """The iterations over which p_max climbs from 0.05 to 0.4 (Sec. III-C: "over training iterations"): 0 for
+    --iterations on a fresh run and, on --resume, the resumed run's ramp. A longer one on --resume stretches it:
+    p_max falls back to where the longer run would stand, then climbs to 0.4 at its end (the campaign's chunks pass
+    the stage's whole length, so pass 2's 1,500 -> 4,000 ramps as a 4,000-iteration run does from 1,500 on)."""
     adversary: str | None = None
     """Adversary checkpoint; defaults to the shipped assets/policies/adversary.pt."""
     env: EnvCfg = field(default_factory=_stochastic_env)
@@ -61,6 +66,8 @@ class FinetuneTask(AttackTask):
         """Check the files this task reads against what it will build, in about a second and with no simulator:
         --resume, this task's own walker; without it --victim, the walker it starts from, trained under this reward
         set (Stages I and III share Eq. 5's rewards); and --adversary (its --memory and networks)."""
+        if self.p_max_iterations < 0:
+            raise UserError(f"--p-max-iterations must be >= 0 (0: the run's own ramp), got {self.p_max_iterations}")
         if self.resume:
             self.check_walker(self.resume, "--resume", self.name)
         if self.victim_spec != "warpadv":
@@ -88,7 +95,7 @@ class FinetuneTask(AttackTask):
         if self.naive:
             env_cfg = replace(env_cfg, terminations=replace(env_cfg.terminations, stochastic=False))
             attack_cfg = replace(attack_cfg, attacked_fraction=0.05)
-        steps = self.iterations * self.ppo.num_steps_per_env
+        steps = (self.p_max_iterations or self.iterations) * self.ppo.num_steps_per_env
         env_cfg = replace(env_cfg, terminations=replace(env_cfg.terminations, p_max_steps=steps))
         resolve_policy_path(self.victim, "victim")  # a missing victim fails before the slow build
         adversary_path = resolve_policy_path(self.adversary, "adversary")

@@ -16,6 +16,7 @@ import pytest
 
 from warpadv.campaign import chunks, evaluation, experiments, ledger
 from warpadv.errors import UserError
+from warpadv.policies.checkpoint import load_checkpoint
 from warpadv.simulation.terrain import TERRAIN_TYPES
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -271,6 +272,14 @@ def test_a_finetune_in_chunks_runs_its_length_after_the_victims_iterations(root:
     assert first["iterations"] + second["iterations"] == 5
     progress = json.loads((experiments.finetune_dir(tmp_path, "ours") / "progress.json").read_text())
     assert (progress["first"], progress["done"], progress["finished"]) == (start, 5, True)
+    # pass 2 extends it: p_max climbs over the 8 iterations from here on, as an 8-iteration run's would
+    ramp = [load_checkpoint(second["checkpoint"], "")["infos"]["env_state"]["p_max_steps"]]
+    for _ in range(3):  # time-limited chunks, to its end
+        [longer] = experiments.run("table5", "ours", "finetune", tmp_path, (*flags, "--iterations", "8"))
+        ramp.append(load_checkpoint(longer["checkpoint"], "")["infos"]["env_state"]["p_max_steps"])
+        if ledger.read_progress(experiments.finetune_dir(tmp_path, "ours"))["finished"]:
+            break
+    assert ramp[0] == 5 * 4 and set(ramp[1:]) == {8 * 4} and longer["p_max_end"] == pytest.approx(0.4)
 
 
 @pytest.mark.parametrize("attack_min, finetune_limit", [(3.0, 1.5), (4.2, None), (4.8, None)])

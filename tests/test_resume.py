@@ -54,6 +54,10 @@ def test_restore_puts_back_every_envs_tile_and_the_cat_state() -> None:
     assert env.common_step_counter == 480 and env.cfg.terminations.p_max_steps == 960
     assert env.c_max.tolist() == [0.25, 20.0] and env.resets == 1  # respawned on the restored tiles
     assert "\n" not in line and "restored" in line and "step 480 of 960" in line
+    # a longer ramp given (a finished finetune extended): the step counter stays, p_max falls back along it
+    line = restore_env_state(env, _saved([0, 1, 2, 4], [5, 7, 9, 2]), p_max_steps=1920)
+    assert env.common_step_counter == 480 and env.cfg.terminations.p_max_steps == 1920
+    assert "step 480 of 1920 (the checkpoint's ramp: 960)" in line
 
 
 def test_restore_onto_another_env_count_draws_levels_per_terrain_type() -> None:

@@ -127,6 +127,7 @@ def test_extended_task_runs(tmp_path: Path) -> None:
     (["--num-envs", "0", "--device", "cpu"], "--num-envs must be positive"),
     (["--device", "cpu", "--resume", "missing.pt"], "missing.pt does not exist"),
     (["--task", "attack", "--device", "cpu", "--victim", "missing.pt"], "missing.pt does not exist"),
+    (["--task", "finetune", "--device", "cpu", "--p-max-iterations", "-1"], "--p-max-iterations must be >= 0"),
 ])
 def test_bad_input_gives_one_line_errors(args: list[str], message: str) -> None:
     result = run_cli(*args)

@@ -93,6 +93,7 @@ def train_stage(args: list[str]) -> dict:
     the folder's run are refused in one line."""
     from ..learning.train import train  # here, not at the top: `paper.py status` and `tidy` need no torch
     from ..policies.checkpoint import load_checkpoint
+    from ..tasks import FinetuneTask
 
     task = _task(args)
     task.validate()  # bad input fails here, before this folder's record changes
@@ -120,6 +121,8 @@ def train_stage(args: list[str]) -> dict:
                             f"parked, run `python scripts/paper.py unpark --root {root} --keep "
                             f"{log_dir.relative_to(root)}` first; else bring its newest model_*.pt back, or delete "
                             "its progress.json to start afresh")
+        if isinstance(task, FinetuneTask):  # p_max climbs over the stage's whole length, every chunk alike
+            task = dataclasses.replace(task, p_max_iterations=progress["target"])
         fresh_moments = False
         if newest is not None:  # count by checkpoint iterations, as a killed call leaves no summary
             saved = load_checkpoint(newest, "--resume")

@@ -38,9 +38,10 @@ def levels_by_type(saved_types: torch.Tensor, saved_levels: torch.Tensor, types:
     return levels
 
 
-def restore_env_state(env, state: dict | None) -> str:
+def restore_env_state(env, state: dict | None, p_max_steps: int = 0) -> str:
     """Put a checkpoint's curriculum and CaT state into `env` and respawn every robot on its tile;
-    returns one line saying what was restored."""
+    returns one line saying what was restored. `p_max_steps`: the p_max ramp from here on, 0 for the
+    checkpoint's (a chunk of the run that wrote it, whatever --iterations it got)."""
     if state is None:
         return "it has no curriculum state (an older checkpoint): terrain curriculum, p_max and c_max start fresh"
     base = base_env(env)
@@ -58,11 +59,12 @@ def restore_env_state(env, state: dict | None) -> str:
     base.terrain_type = types.to(base.device)
     base.terrain_level = levels.clamp(max=base.cfg.terrain.num_levels - 1).to(base.device)
     base.common_step_counter = state["common_step_counter"]
-    # the ramp of the run that wrote it, whatever --iterations this chunk got
-    base.cfg = replace(base.cfg, terminations=replace(base.cfg.terminations, p_max_steps=state["p_max_steps"]))
+    ramp = p_max_steps or state["p_max_steps"]
+    base.cfg = replace(base.cfg, terminations=replace(base.cfg.terminations, p_max_steps=ramp))
     base.c_max.copy_(state["c_max"])
     env.reset()  # a wrapper's adversary memory and attacked observation start over too
     if base.cfg.terminations.stochastic:
-        line += (f"; p_max at step {base.common_step_counter} of {state['p_max_steps']}, "
+        was = f" (the checkpoint's ramp: {state['p_max_steps']})" if ramp != state["p_max_steps"] else ""
+        line += (f"; p_max at step {base.common_step_counter} of {ramp}{was}, "
                  f"c_max {[round(c, 4) for c in base.c_max.tolist()]}")
     return line

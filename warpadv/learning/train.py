@@ -124,7 +124,8 @@ def train(task) -> dict:
     runner = Runner(env, task.runner_cfg(env), log_dir=str(log_dir), device=device, meta=meta)
     if task.resume:
         saved = load_runner_state(runner, task.resume)
-        print(f"--resume {task.resume}: {restore_env_state(env, saved.get('env_state'))}")
+        ramp = getattr(task, "p_max_iterations", 0) * task.ppo.num_steps_per_env  # 0: the checkpoint's
+        print(f"--resume {task.resume}: {restore_env_state(env, saved.get('env_state'), ramp)}")
         runner.resumed_task_state = saved.get("task_state")
     task.prepare_runner(runner)
     start_it = runner.current_learning_iteration
