@@ -122,7 +122,8 @@ def park(keep: tuple[str, ...] = (), root: str = "logs/paper", carry: bool = Fal
               "need not")
         if (whole := mib + parking.travelling_mib(root)) > parking.CALL_CARRY_MIB:
             print(f"warning: the tree and {carried} make {whole:.1f} MiB, more than the {parking.CALL_CARRY_MIB} MiB "
-                  "a call carries: --keep fewer rows in progress")
+                  f"a call carries: carry its copies over several calls ({carried}/<blob>, {parking.PARKED} names "
+                  "each run's blob), each before the rows that need it start, or --keep fewer rows")
     _travel_line(root)
 
 
