@@ -135,8 +135,8 @@ PY
 }
 cuda_test() {  # the CUDA PPO test: the graph's capture, and its replay under torch's sync checking
   nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader | tee "$OUT/gpu.txt"
-  timeout 120 python3 -m pytest -q -p no:cacheprovider tests/test_ppo_recurrent.py -k cuda > "$L/ppo_cuda_test.log" 2>&1
-  tail -3 "$L/ppo_cuda_test.log"
+  timeout 120 python3 -m pytest -q -rP -p no:cacheprovider tests/test_ppo_recurrent.py -k cuda > "$L/ppo_cuda_test.log" 2>&1
+  grep -h "largest gap" "$L/ppo_cuda_test.log"; tail -3 "$L/ppo_cuda_test.log"
 }
 for stage in "$@"; do case $stage in
   cudatest) cuda_test ;;

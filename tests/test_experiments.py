@@ -265,6 +265,8 @@ def test_a_finetune_in_chunks_runs_its_length_after_the_victims_iterations(root:
     adversary = _summary(experiments.adversary_dir(root, "full"))["checkpoint"]
     flags = (*SMOKE, "--victim", victim, "--adversary", adversary, "--iterations", "5", "--ppo.save-interval", "3",
              "--time-limit-min", "0")
+    with pytest.raises(UserError, match="ramps p_max over its --iterations \\(5\\): drop --p-max-iterations"):
+        experiments.run("table5", "ours", "finetune", tmp_path, (*flags, "--p-max-iterations", "3"))
     [first] = experiments.run("table5", "ours", "finetune", tmp_path, flags)
     [second] = experiments.run("table5", "ours", "finetune", tmp_path, flags)
     start = int(Path(victim).stem[6:]) + 1

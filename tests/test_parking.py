@@ -108,7 +108,6 @@ def test_a_row_restores_its_parked_checkpoints_where_git_is_and_says_what_to_run
     assert parking.restore(campaign, experiments.needs("table5", "ours", campaign)) == []
 
 
-
 def test_rows_started_side_by_side_restore_one_after_the_other(campaign: Path) -> None:
     """Two rows restoring at once shared git's index (index.lock) and parked.json: the second waits for the first."""
     experiments.park(campaign, ["adversary/shi"])
@@ -123,6 +122,20 @@ def test_rows_started_side_by_side_restore_one_after_the_other(campaign: Path) -
     row.join(timeout=30)
     assert restored == [["adversary/full/seed1/model_3.pt", "finetune/ours/seed1/model_3.pt",
                          "stage1/seed1/model_3.pt"]]
+    # two rows that read the same runs, at once: one restores them, the other finds them in the tree
+    _git(Path.cwd(), "commit", "-qm", "unpark")
+    experiments.park(campaign, ["adversary/shi"])
+    _git(Path.cwd(), "commit", "-qm", "park again")
+    restored.clear()
+    rows = [threading.Thread(target=lambda: restored.append(parking.restore(campaign, needs))) for _ in range(2)]
+    for row in rows:
+        row.start()
+    for row in rows:
+        row.join(timeout=30)
+    assert sorted(restored, key=len) == [[], ["adversary/full/seed1/model_3.pt", "finetune/ours/seed1/model_3.pt",
+                                              "stage1/seed1/model_3.pt"]]
+    assert not parking.read_parked(campaign)  # and parked.json, rewritten by one of them, says none is parked
+
 
 def test_keep_names_rows_or_folders_and_bad_ones_in_one_line(campaign: Path) -> None:
     assert experiments.keep_dirs(campaign, ["table5:baseline", "finetune"]) == [campaign / "stage1/seed1",

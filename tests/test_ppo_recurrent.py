@@ -120,24 +120,37 @@ def test_a_recurrent_run_resumes_as_the_uninterrupted_run() -> None:
     _assert_same_state(straight, resumed, exact=True)
 
 
-def _assert_same_updates(left, right, start: list[dict], rel: float = 0.05) -> None:
+def _models(alg, with_rnd: bool) -> list[torch.nn.Module]:
+    return [alg.actor, alg.critic, *([alg.rnd] if with_rnd else [])]
+
+
+def _assert_same_updates(left, right, start: list[dict], with_rnd: bool, rel: float = 5e-3) -> None:
     """Each model's weight change from `start` and its Adam moments, as whole tensors, within `rel` of each other.
     On a GPU the same update in other kernels (cuDNN's GRU, the unroll's) differs in rounding, and Adam's step of
     about lr whatever a gradient's size turns a near-zero gradient's flipped sign into a weight difference of about
-    lr: an element-wise rtol of 1e-5 fails on it (H100, 2026-12-25), where a wrong update moves every weight."""
+    lr: an element-wise rtol of 1e-5 fails on it (H100, 2026-12-25). On the cpu the fast update is 2e-7 (MLP) and
+    2e-4 (GRU: RND's padding) apart from rsl-rl's, gradient noise of 1e-4 relative about 1e-3, and a doubled entropy
+    coefficient 0.02, a learning rate 10% higher 0.04–0.3."""
     def gap(a: torch.Tensor, b: torch.Tensor) -> float:
         return float((a.double() - b.double()).norm() / b.double().norm().clamp_min(1e-30))
-    for (a, b), before in zip(((left.actor, right.actor), (left.critic, right.critic)), start):
+    gaps = {}
+    for a, b, before in zip(_models(left, with_rnd), _models(right, with_rnd), start):
         for k, x in a.state_dict().items():
             y, x0 = b.state_dict()[k], before[k]
             if not x.is_floating_point() or torch.equal(y, x0):
                 assert torch.equal(x, y), k
             else:
-                assert (apart := gap(x - x0, y - x0)) < rel, f"{k}: its changes {apart:.1e} of their size apart"
-    for p_a, p_b in zip(*(chain(*(g["params"] for g in alg.optimizer.param_groups)) for alg in (left, right))):
-        for moment in ("exp_avg", "exp_avg_sq"):
-            apart = gap(left.optimizer.state[p_a][moment], right.optimizer.state[p_b][moment])
-            assert apart < rel, f"Adam's {moment} of a {tuple(p_a.shape)} parameter: {apart:.1e} of its size apart"
+                gaps[f"{type(a).__name__} {k}"] = gap(x - x0, y - x0)
+    optimizers = [(left.optimizer, right.optimizer)] + ([(left.rnd.optimizer, right.rnd.optimizer)] if with_rnd else [])
+    for o_a, o_b in optimizers:
+        for p_a, p_b in zip(*(chain(*(g["params"] for g in o.param_groups)) for o in (o_a, o_b))):
+            s_a, s_b = o_a.state[p_a], o_b.state[p_b]
+            assert float(s_a["step"]) == float(s_b["step"]) > 0
+            for moment in ("exp_avg", "exp_avg_sq"):
+                gaps[f"Adam's {moment} of a {tuple(p_a.shape)} parameter"] = gap(s_a[moment], s_b[moment])
+    worst = max(gaps, key=gaps.get)
+    print(f"largest gap to rsl-rl's update: {gaps[worst]:.1e} of its size ({worst})")  # gpu_session.sh's log
+    assert gaps[worst] < rel, f"{worst}: {gaps[worst]:.1e} of its size apart"
     assert left.learning_rate == right.learning_rate
 
 
@@ -152,12 +165,13 @@ def test_cuda_graph_update_matches_eager_and_rsl_rl(memory: str) -> None:
                                       alter=alter) for fast, captured in ((True, True), (True, False), (False, False)))
     assert graph.use_cuda_graph and eager.fast_update == (alter is None)
     assert not (eager.fast_update and eager.use_cuda_graph)
-    start = [{k: v.clone() for k, v in m.state_dict().items()} for m in (stock.actor, stock.critic)]
+    with_rnd = alter is None  # rsl-rl's recurrent RND loss counts the padding (finding 58)
+    start = [{k: v.clone() for k, v in m.state_dict().items()} for m in _models(stock, with_rnd=True)]
     for second in (False, True):
         for alg in (graph, eager, stock):
             _rollout(alg)
             torch.manual_seed(2)  # the minibatch permutation
-            if second and alg.fast_update:
+            if second and getattr(alg, "fast_update", False):
                 torch.cuda.synchronize()
                 torch.cuda.set_sync_debug_mode("error")
                 try:
@@ -168,6 +182,8 @@ def test_cuda_graph_update_matches_eager_and_rsl_rl(memory: str) -> None:
             else:
                 alg.update()
         assert graph._graph is not None
-        _assert_same_updates(graph, stock, start)
+        _assert_same_updates(graph, stock, start, with_rnd)
         if eager.fast_update:  # the same kernels, eager: within float rounding, element by element
             _assert_same_state(graph, eager)
+        else:  # FastPPO kept rsl-rl's update: the same one
+            _assert_same_updates(eager, stock, start, with_rnd=True)

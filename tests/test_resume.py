@@ -106,8 +106,8 @@ def test_chunks_and_a_resume_learn_what_one_straight_run_learns(tmp_path: Path, 
 
     restored = {}
 
-    def spy(env, state):
-        line = restore_env_state(env, state)
+    def spy(env, state, p_max_steps=0):
+        line = restore_env_state(env, state, p_max_steps)
         restored.update(env_state(env), line=line)
         return line
 

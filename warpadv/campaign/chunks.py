@@ -23,7 +23,9 @@ from . import ledger, parking
 MOMENTS_DROPPED = "optimizer_moments_dropped"
 """The key a checkpoint whose Adam moments were dropped carries: the iteration it finished at."""
 
-# How a call computes, not what the run learns: a later call may turn the captured update or TF32 on or off.
+# How a call computes, not what the run learns: a later call may turn the captured update or TF32 on or off. (But
+# a recurrent model on cuda without the graph trains with rsl-rl's update, whose RND loss counts the padding:
+# keep --ppo.cuda-graph across a GRU row's chunks, as gpu_session.sh's calls do.)
 SPEED_FLAGS = {"--ppo.cuda-graph", "--ppo.no-cuda-graph", "--ppo.tf32", "--ppo.no-tf32"}
 
 
@@ -122,6 +124,9 @@ def train_stage(args: list[str]) -> dict:
                             f"{log_dir.relative_to(root)}` first; else bring its newest model_*.pt back, or delete "
                             "its progress.json to start afresh")
         if isinstance(task, FinetuneTask):  # p_max climbs over the stage's whole length, every chunk alike
+            if task.p_max_iterations not in (0, progress["target"]):
+                raise UserError(f"--p-max-iterations {task.p_max_iterations}: a campaign's finetune ramps p_max over "
+                                f"its --iterations ({progress['target']}): drop --p-max-iterations")
             task = dataclasses.replace(task, p_max_iterations=progress["target"])
         fresh_moments = False
         if newest is not None:  # count by checkpoint iterations, as a killed call leaves no summary

@@ -55,8 +55,8 @@ def read_parked(root: str | Path) -> dict[str, dict]:
 
 def _write_parked(root: Path, records: dict[str, dict]) -> None:
     path = root / PARKED
-    if records:
-        path.write_text(json.dumps(dict(sorted(records.items())), indent=1) + "\n")
+    if records:  # whole or not at all: the ledger reads it without the restoring lock
+        _write(path, (json.dumps(dict(sorted(records.items())), indent=1) + "\n").encode())
     elif path.is_file():
         path.unlink()
 

@@ -88,14 +88,15 @@ class FastPPO(PPO):
         graph_obstacles = {"the device is not cuda": not on_cuda, "training is multi-GPU": self.is_multi_gpu,
                            "mixed precision is on": self.use_mixed_precision}
         self.recurrent = self.actor.is_recurrent or self.critic.is_recurrent
+        no_graph = [why for why, holds in graph_obstacles.items() if holds] if cuda_graph else ["no --ppo.cuda-graph"]
         # The minibatch gather below has no symmetry augmentation, and steps a fused Adam. The unroll's small kernels
         # launched eager took 0.80 s an update on an H100 to rsl-rl's 0.46, captured 0.28 (FINDINGS 60).
         self.fast_update = allowed(fast_update, "rsl-rl-lib's own update", {
             "the optimizer is not Adam": not isinstance(self.optimizer, torch.optim.Adam),
             "symmetry is on": self.symmetry is not None,
             "a recurrent model is not one that unrolled_latent unrolls": not all(map(unrollable, self._models())),
-            "a recurrent model's unroll would run on cuda without a CUDA graph (--ppo.cuda-graph)":
-                self.recurrent and on_cuda and not (cuda_graph and not any(graph_obstacles.values()))})
+            f"a recurrent model's unroll would run eager on cuda ({' and '.join(no_graph)})":
+                self.recurrent and on_cuda and bool(no_graph)})
         if not self.fast_update:
             return
         if tf32 and on_cuda:
@@ -262,7 +263,8 @@ class FastPPO(PPO):
         """After a failed capture: nothing captured ran, so the optimizers' states are those of the last step."""
         cause = error.__context__ or error  # the capture's end fails with "a previous error": name that one
         first = (str(cause).strip().splitlines() or [""])[0]
-        print(f"FastPPO: no CUDA graph from here, since its capture failed ({type(cause).__name__}: {first})")
+        print(f"FastPPO: no CUDA graph from here, since its capture failed ({type(cause).__name__}: {first})"
+              + ("; a recurrent model's unroll runs eager, slower than rsl-rl's update" if self.recurrent else ""))
         self.use_cuda_graph = False
         self._reset_graph()
         self._use_device_steps()  # not capturable: torch warns of capturable steps outside a graph
