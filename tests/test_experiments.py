@@ -325,7 +325,8 @@ def test_a_used_folder_refuses_other_flags_and_extends_to_more_iterations(root: 
     log_dir = experiments.adversary_dir(tmp_path, "force_full")
     assert _moments(first["checkpoint"]) == 0  # finished: its Adam moments dropped
     assert not chunks.drop_optimizer_moments(Path(first["checkpoint"]))  # once
-    with pytest.raises(UserError, match="holds a run of other flags .*repeat them"):
+    with pytest.raises(UserError, match="holds a run of other flags \\(the run's alone: none; this call's alone: "
+                                        "--lambda-term 5\\): repeat them"):
         experiments.run("table4", "full", "attack", tmp_path, (*flags, "--lambda-term", "5"))
     assert [f.name for f in log_dir.glob("model_*.pt")] == [Path(first["checkpoint"]).name]  # nothing lost
     # pass 2, on a GPU that captures the update: a speed flag, or a time limit, is no other experiment (either

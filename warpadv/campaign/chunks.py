@@ -107,9 +107,11 @@ def train_stage(args: list[str]) -> dict:
             progress = {"args": args, "target": task.iterations, "first": start_iteration(task), "done": 0,
                         "finished": False, "chunks": []}
         elif _experiment(progress["args"]) != _experiment(args):
-            raise UserError(f"{log_dir} holds a run of other flags ({' '.join(_experiment(progress['args']))}): "
-                            "repeat them (only --iterations, --time-limit-min and the --ppo speed flags may change), "
-                            "or use another --root")
+            ran, given = set(_experiment(progress["args"])), set(_experiment(args))
+            alone = [", ".join(sorted(only)) or "none" for only in (ran - given, given - ran)]
+            raise UserError(f"{log_dir} holds a run of other flags (the run's alone: {alone[0]}; this call's alone: "
+                            f"{alone[1]}): repeat them (only --iterations, --time-limit-min and the --ppo speed flags "
+                            "may change), or use another --root")
         elif task.iterations != progress["target"]:  # a longer (or shorter) target: pass 2 extends pass 1
             progress["target"], progress["finished"] = task.iterations, progress["done"] >= task.iterations
         if progress["finished"]:
