@@ -109,12 +109,14 @@ def test_a_row_restores_its_parked_checkpoints_where_git_is_and_says_what_to_run
 
 
 def test_rows_started_side_by_side_restore_one_after_the_other(campaign: Path) -> None:
-    """Two rows restoring at once shared git's index (index.lock) and parked.json: the second waits for the first."""
+    """Two rows restoring at once shared git's index (index.lock) and parked.json: the second waits for the first,
+    also where the two are of two roots."""
     experiments.park(campaign, ["adversary/shi"])
     _git(Path.cwd(), "commit", "-qm", "park")
     needs = experiments.needs("table5", "ours", campaign)
     restored: list[list[str]] = []
-    with parking.restoring_lock(campaign):  # a row beside this one, mid-restore
+    (other := Path("campaign-tuned")).mkdir()
+    with parking.restoring_lock(other):  # a row beside this one, of another root in this checkout, mid-restore
         row = threading.Thread(target=lambda: restored.append(parking.restore(campaign, needs)))
         row.start()
         row.join(timeout=0.5)

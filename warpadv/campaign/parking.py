@@ -179,9 +179,11 @@ def carry_copies(root: str | Path, runs: Iterable[str | Path]) -> list[str]:
 
 @contextmanager
 def restoring_lock(root: Path) -> Iterator[None]:
-    """One restore at a time under a root: rows that start side by side share git's index and ROOT/parked.json (on
-    2026-12-25 the second of two rows started together stopped on git's index.lock)."""
-    fd = os.open(root, os.O_RDONLY)  # a lock on the root folder itself: no lock file to ignore or clean up
+    """One restore at a time in a checkout: rows that start side by side share git's index and ROOT/parked.json (on
+    2026-12-25 the second of two rows started together stopped on git's index.lock), rows of two roots the index."""
+    root = Path(root).resolve()
+    top = next((d for d in (root, *root.parents) if (d / ".git").exists()), root)
+    fd = os.open(top, os.O_RDONLY)  # a lock on the folder itself: no lock file to ignore or clean up
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield
