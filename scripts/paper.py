@@ -1,11 +1,13 @@
 """Train the paper's rows and plot Fig. 2 (the rows are data in warpadv/campaign/experiments.py).
 
-    python scripts/paper.py table5 ROW [--stage all|attack|finetune] [--root DIR] [--reward-weights paper|tuned] [task flags...]
-    python scripts/paper.py table4 ROW [--root DIR] [--reward-weights paper|tuned] [task flags...]
-    python scripts/paper.py memory ROW [--root DIR] [--reward-weights paper|tuned] [task flags...]
-    python scripts/paper.py share ROW [--stage all|finetune] [--root DIR] [--reward-weights paper|tuned] [task flags...]
+    python scripts/paper.py table5 ROW [--stage all|attack|finetune] [--pass 1|2] [--root DIR]
+                                       [--reward-weights paper|tuned] [task flags...]
+    python scripts/paper.py table4 ROW [--pass 1|2] [--root DIR] [--reward-weights paper|tuned] [task flags...]
+    python scripts/paper.py memory ROW [--pass 1|2] [--root DIR] [--reward-weights paper|tuned] [task flags...]
+    python scripts/paper.py share ROW [--stage all|finetune] [--pass 1|2] [--root DIR]
+                                      [--reward-weights paper|tuned] [task flags...]
     python scripts/paper.py fig2 [LOGDIR...] [--root DIR] [--table table4|memory] [--metric TAG] [--out fig2.png]
-    python scripts/paper.py status [--root DIR]      # the campaign's ledger: every run, and ROOT/ledger.json
+    python scripts/paper.py status [--root DIR] [--pass P]   # the campaign's ledger: every run, and ROOT/ledger.json
     python scripts/paper.py results [--root DIR]     # Table IV from the adversaries' curves, mean ± std over seeds
     python scripts/paper.py tidy [--root DIR]        # curves.csv and the newest checkpoint only, after a killed chunk
     python scripts/paper.py victim --report RESULTS_JSON [--root DIR]   # judge Stage I as the campaign's victim
@@ -13,10 +15,10 @@
     python scripts/paper.py unpark [--keep ROW|FOLDER...] [--root DIR]   # back from git history (all without --keep)
     python scripts/paper.py unpack CALL_DIR     # a device call's return (gpu_session.sh pack) into this tree
     python scripts/paper.py evaluate --out DIR [--root DIR] [--rows ROW...] [--device cpu] [--unfinished] [--no-resume]
-                                     [--budget.*]
+                                     [--pass P] [--budget.*]
                                      # Table V's report at 240 agents, resumed where --out holds results
     python scripts/paper.py kernel-cache [--out .warpcache.tgz]   # a GPU's kernel cache, compiled on this CPU
-    python scripts/paper.py ship [--root DIR] [--report RESULTS_JSON]   # its victim, Ours' adversary and finetune
+    python scripts/paper.py ship [--root DIR] [--report RESULTS_JSON] [--pass P]   # victim, Ours' adversary, finetune
                                      # become assets/policies' defaults, with their records
 
 table5 rows: baseline (Stage I), shi, no_privileged, no_rnd, no_stochastic, ours. table4 rows
@@ -26,7 +28,9 @@ gru_no_air_time, history_no_air_time. share rows (beyond the paper: a finetune o
 envs attacked, its table5 row's adversary): ours_half (50%), ours_5pct (5%, Shi's share), and at 50%
 no_stochastic_half, no_privileged_half, no_rnd_half; Table V's report evaluates them too.
 Task flags (--num-envs, --iterations, --device, --seed, --victim,
-...) go to every stage the command trains; each seed trains in its own folder. A root's first command
+...) go to every stage the command trains; each seed trains in its own folder. --pass gives each stage the pass's
+length (pass 1: Stage II and III 1,500; pass 2: Stage II 3,000, extended in its folder, and Stage III 4,000, afresh
+against it in finetune/ROW/pass2/); --iterations still wins. A root's first command
 records its reward set (default paper, Table II) and every later stage of it inherits that set.
 park and unpark stage their changes for the commit that follows: a parked checkpoint lives in git history,
 recorded in ROOT/parked.json, and a row that needs it unparks it first. --keep takes rows (table5:ours:1:
@@ -48,33 +52,39 @@ from typing import Annotated
 
 import tyro
 
-from warpadv.campaign import chunks, evaluation, experiments, ledger, parking, returns
+from warpadv.campaign import chunks, curves, evaluation, experiments, ledger, parking, returns
 from warpadv.errors import UserError, run_cli
 from warpadv.evaluation.budget import Budget
 
-USAGE = ("usage: paper.py {table5,table4,memory,share} ROW [--stage all|attack|finetune] [--root DIR] "
+USAGE = ("usage: paper.py {table5,table4,memory,share} ROW [--stage all|attack|finetune] [--pass P] [--root DIR] "
          "[--reward-weights paper|tuned] [flags] | paper.py fig2 ... | paper.py status | paper.py results | "
          "paper.py victim ... | paper.py park|unpark --keep ... | paper.py unpack CALL_DIR | "
          "paper.py evaluate --out DIR | paper.py kernel-cache | paper.py ship")
 
 
 def fig2(log_dirs: Annotated[tuple[str, ...], tyro.conf.Positional] = (), root: str = "logs/paper",
-         metric: str = experiments.FIG2_METRIC, out: str = "fig2.png", table: str = "table4", smooth: int = 25
+         metric: str = curves.FIG2_METRIC, out: str = "fig2.png", table: str = "table4", smooth: int = 25
          ) -> None:
     """Plot a logged scalar against iterations for each run (default: the rows of --table under --root), as its
     trailing mean over --smooth iterations beside the raw values (--smooth 1: raw only)."""
     if smooth < 1:
         raise UserError(f"fig2 --smooth {smooth}: pass a window of 1 (raw values) or more iterations")
-    dirs, labels = (list(log_dirs), None) if log_dirs else experiments.fig2_dirs(root, table)
-    print(f"wrote {experiments.plot_fig2(dirs, out, metric, labels, smooth)}")
+    dirs, labels = (list(log_dirs), None) if log_dirs else curves.fig2_dirs(root, table)
+    print(f"wrote {curves.plot_fig2(dirs, out, metric, labels, smooth)}")
 
 
-def status(root: str = "logs/paper") -> None:
-    """Print the ledger of every run under --root and write ROOT/ledger.json."""
+PassOption = Annotated[int | None, tyro.conf.arg(name="pass", help="a pass of the campaign (experiments.PASSES: 1 or "
+                                                                   "2): its stages' lengths and finetune folders")]
+
+
+def status(root: str = "logs/paper", pass_: PassOption = None) -> None:
+    """Print the ledger of every run under --root and write ROOT/ledger.json; what is still to run (of --pass)."""
+    experiments.checked_pass(pass_)
     entries = ledger.ledger(_campaign_root(root))
     print(ledger.status_table(entries))
-    for table, dirs in experiments.still_to_run(root).items():
-        print(f"\n{table}, still to run or unfinished (seed {experiments.VICTIM_SEED}): {', '.join(dirs)}")
+    of = f", pass {pass_}" if pass_ else ""
+    for table, dirs in experiments.still_to_run(root, pass_=pass_).items():
+        print(f"\n{table}, still to run or unfinished (seed {experiments.VICTIM_SEED}{of}): {', '.join(dirs)}")
     print(f"wrote {ledger.write_ledger(root, entries)}")
 
 
@@ -89,7 +99,7 @@ def results(root: str = "logs/paper", table: str = "table4") -> None:
     _campaign_root(root)
     if table not in ("table4", "memory"):
         raise UserError(f"results --table must be table4 or memory, got '{table}'")
-    print(experiments.table4(root, table))
+    print(curves.table4(root, table))
 
 
 def tidy(root: str = "logs/paper") -> None:
@@ -136,12 +146,14 @@ def unpark(keep: tuple[str, ...] = (), root: str = "logs/paper") -> None:
 
 
 def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Budget = Budget(),
-             unfinished: bool = False, resume: bool = True, rows: tuple[str, ...] = ()) -> None:
+             unfinished: bool = False, resume: bool = True, rows: tuple[str, ...] = (), pass_: PassOption = None
+             ) -> None:
     """Table V's report (`evaluate.py report`, the paper's 240 agents by default): the root's Baseline and each
     finished finetune, in the paper's order, against Ours' adversary, into --out. It resumes by default: each
     policy's metrics already in --out/results.json for the same file and settings are kept (--no-resume: afresh).
     --rows takes some of them: two processes given other rows and one --out share its cores and keep each other's
-    results."""
+    results. --pass P evaluates that pass's finetunes (without it, pass 1's folders) against Ours' adversary at the
+    pass's length or beyond."""
     from warpadv.evaluation.report import report as write_report  # here: torch and warp load for this command only
     from warpadv.learning.train import resolve_device
 
@@ -149,7 +161,7 @@ def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Bu
     if unknown := [r for r in rows if r not in known]:
         raise UserError(f"evaluate --rows: no Table V or share row {', '.join(unknown)}; choose from "
                         f"{', '.join(known)}")
-    policies, adversary, left_out = evaluation.table5_evaluation(_campaign_root(root), unfinished, rows)
+    policies, adversary, left_out = evaluation.table5_evaluation(_campaign_root(root), unfinished, rows, pass_)
     if adversary is None:
         raise UserError(f"{left_out[0]}; nothing was evaluated")
     for line in left_out:
@@ -163,14 +175,15 @@ def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Bu
     print(f"wrote {Path(out) / 'report.md'}")
 
 
-def ship(root: str = "logs/paper", report: str | None = None) -> None:
+def ship(root: str = "logs/paper", report: str | None = None, pass_: PassOption = None) -> None:
     """Make the root's victim, Ours' adversary and Ours' finetune the shipped policies (assets/policies'
     locomotion.pt, adversary.pt, finetuned.pt), each with a .json record of its training; --report (a Table V
     results.json, `paper.py evaluate`) adds the Baseline's and Ours' evaluation. Each run's checkpoint becomes a link
-    to its shipped copy, so that a device call carries the bytes once. Commit them after."""
+    to its shipped copy, so that a device call carries the bytes once. --pass P ships that pass's finetune. Commit
+    them after."""
     from warpadv.campaign import shipping
 
-    for path in shipping.ship(_campaign_root(root), report):
+    for path in shipping.ship(_campaign_root(root), report, pass_):
         print(f"wrote {path}")
 
 
@@ -234,10 +247,13 @@ def main(argv: list[str]) -> int:
     def body() -> None:
         table, name, rest = argv[0], argv[1], list(argv[2:])
         stage, root = _pop_option(rest, "--stage", "all"), _pop_option(rest, "--root", "logs/paper")
-        rewards = _pop_option(rest, "--reward-weights", None)
+        rewards, pass_ = _pop_option(rest, "--reward-weights", None), _pop_option(rest, "--pass", None)
         if stage not in ("all", "attack", "finetune"):
             raise UserError(f"--stage must be all, attack or finetune, got '{stage}'")
-        for summary in experiments.run(table, name, stage, root, rest, rewards):
+        if pass_ is not None and not pass_.isdigit():
+            raise UserError(f"--pass must be a pass number ({', '.join(map(str, experiments.PASSES))}), got '{pass_}'")
+        pass_ = None if pass_ is None else int(pass_)
+        for summary in experiments.run(table, name, stage, root, rest, rewards, pass_):
             print(f"done: {summary['task']} in {summary['checkpoint']}")
 
     return run_cli(body)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from warpadv.campaign import chunks, evaluation, experiments, ledger
+from warpadv.campaign import chunks, curves, evaluation, experiments, ledger
 from warpadv.errors import UserError
 from warpadv.policies.checkpoint import load_checkpoint
 from warpadv.simulation.terrain import TERRAIN_TYPES
@@ -106,14 +106,14 @@ def test_table4_row_is_a_force_only_adversary(table4: dict, name: str) -> None:
 
 
 def test_fig2_plots_the_logged_metric_of_each_run(root: Path, table4: dict, tmp_path: Path) -> None:
-    dirs, labels = experiments.fig2_dirs(root)
+    dirs, labels = curves.fig2_dirs(root)
     assert len(dirs) == len(experiments.FIG2_ROWS) and labels[0] == "Ours w/ total Privileged Info."
-    assert experiments.plot_fig2.__defaults__[0] == "/termination/count_per_step"  # Table IV's form
-    steps, values = experiments.read_curve(dirs[0], "/termination/count_per_step")  # from curves.csv
+    assert curves.plot_fig2.__defaults__[0] == "/termination/count_per_step"  # Table IV's form
+    steps, values = curves.read_curve(dirs[0], "/termination/count_per_step")  # from curves.csv
     assert steps == [0, 1] and len(values) == 2
-    assert experiments.read_curve(dirs[0], "Loss/learning_rate")[0] == [0, 1]  # no curves.csv column: the events
+    assert curves.read_curve(dirs[0], "Loss/learning_rate")[0] == [0, 1]  # no curves.csv column: the events
     with pytest.raises(UserError, match="no logged scalar /no/such"):
-        experiments.read_curve(dirs[0], "/no/such")
+        curves.read_curve(dirs[0], "/no/such")
     out = tmp_path / "fig2.png"
     result = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "fig2", "--root", str(root),
                              "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
@@ -248,7 +248,7 @@ def test_a_resumed_chunks_first_iterations_stay_out_of_the_statistics_and_curves
     (tmp_path / "curves.csv").write_text("iteration,count_per_step\n" + rows)
     settled = [i for i in range(40) if not 20 <= i < 20 + warmup]
     assert ledger.settled_curves(tmp_path, "count_per_step") == (settled, [values[i] for i in settled])
-    assert experiments.read_curve(tmp_path, experiments.FIG2_METRIC)[0] == settled
+    assert curves.read_curve(tmp_path, curves.FIG2_METRIC)[0] == settled
     assert ledger.tail_mean(tmp_path, "count_per_step") == pytest.approx((3 * 5.0 + 27 * 1.0) / 30)
     # a finetune's first chunk starts after its victim's iterations (first 2000): only its resumed chunk settles
     (tmp_path / "progress.json").write_text(json.dumps({"first": 10, "chunks": [{"start_iteration": 10},
@@ -377,7 +377,7 @@ def test_seeds_train_apart_and_the_tables_give_mean_and_std(root: Path, table4: 
     assert task["seed"] == 2 and task["victim"] == _summary(experiments.stage1_dir(root))["checkpoint"]
     values = [ledger.read_curves(experiments.adversary_dir(root, "force_full", s), "count_per_step")[1]
               for s in (1, 2)]
-    row = experiments.table4(root).splitlines()[2]
+    row = curves.table4(root).splitlines()[2]
     assert row.startswith("| Ours w/ total Privileged Info. |") and "(2 seeds) | 2 | 2 | 0 |" in row
     assert f"{(sum(values[0]) / 2 + sum(values[1]) / 2) / 2:.3f} ±" in row
     result = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "status", "--root", str(root)],

@@ -16,7 +16,7 @@ from warpadv.attacks.envs import AttackEnv, FinetuneEnv, adversary_observation
 from warpadv.attacks.envs import rnd_state
 from warpadv.attacks.memory import ObservationHistory
 from warpadv.attacks.spaces import AttackCfg
-from warpadv.campaign import experiments
+from warpadv.campaign import curves, experiments
 from warpadv.errors import UserError
 from warpadv.evaluation.metrics import attack_success
 from warpadv.learning.train import train
@@ -225,6 +225,6 @@ def test_memory_rows_share_table4s_mlp_adversaries_and_run(tmp_path: Path) -> No
     (summary,) = experiments.run("memory", "history_no_air_time", root=tmp_path, flags=SMOKE)
     k = int(experiments.MEMORY_HISTORY.split(":")[1])
     assert summary["obs_dims"]["adversary"] == 235 + 20 + (k - 1) * (48 + 20)  # no air time: 20 privileged columns
-    dirs, labels = experiments.fig2_dirs(tmp_path, "memory")
+    dirs, labels = curves.fig2_dirs(tmp_path, "memory")
     assert labels == [memory["history_no_air_time"].label]
-    assert experiments.plot_fig2(dirs, tmp_path / "memory.png", labels=labels).is_file()
+    assert curves.plot_fig2(dirs, tmp_path / "memory.png", labels=labels).is_file()

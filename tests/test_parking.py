@@ -97,7 +97,8 @@ def test_a_row_restores_its_parked_checkpoints_where_git_is_and_says_what_to_run
     experiments.park(campaign, ["adversary/shi"])
     _git(Path.cwd(), "commit", "-qm", "park")
     assert experiments.needs("table5", "ours", campaign) == [
-        campaign / "stage1/seed1", campaign / "adversary/full/seed1", campaign / "finetune/ours/seed1"]
+        campaign / "stage1/seed1", campaign / "adversary/full/seed1", campaign / "finetune/ours/seed1",
+        campaign / "finetune/ours/pass2/seed1"]  # every pass's finetune
     device = tmp_path_factory.mktemp("device")  # what a device call gets: the tree, without git's history
     shutil.copytree(campaign, device / "camp")
     with pytest.raises(UserError, match=r"parked \(in commit .*\) and this checkout's git history lacks them: run "

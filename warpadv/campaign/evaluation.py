@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from . import ledger
-from .experiments import TABLES, VICTIM_SEED, Row
+from .experiments import TABLES, VICTIM_SEED, Row, checked_pass, finetune_dir
 
 REPORT_TABLES = ("table5", "share")
 """The tables whose policies Table V's report evaluates: the paper's rows, then the attacked share's (beyond it)."""
@@ -20,29 +20,38 @@ def report_rows() -> dict[str, Row]:
     return {name: r for table in REPORT_TABLES for name, r in TABLES[table].items()}
 
 
-def table5_policies(root: str | Path, seed: int = VICTIM_SEED) -> list[dict]:
+def table5_policies(root: str | Path, seed: int = VICTIM_SEED, pass_: int | None = None) -> list[dict]:
     """Table V's policies trained so far under root, in the paper's order: Baseline (Stage I) and each row's
-    finetune, then the share rows' finetunes (beyond the paper), as {"row", "label", "checkpoint" (its newest),
-    "finished"}; with the adversary of Ours (the attacks Table V's policies face) as {"row": "adversary", ...} last,
-    where it exists. A parked one's "parked" is the commit that holds it (None where it is in the tree)."""
+    finetune (of the pass), then the share rows' finetunes (beyond the paper), as {"row", "label", "checkpoint" (its
+    newest), "finished", "done"}; with the adversary of Ours (the attacks Table V's policies face) as
+    {"row": "adversary", ...} last, where it exists. A parked one's "parked" is the commit that holds it (None where
+    it is in the tree)."""
     runs = {(e["run"], e["seed"]): e for e in ledger.ledger(root)}
-    wanted = [(name, r.label, "stage1" if r.adversary is None else f"finetune/{name}")
-              for name, r in report_rows().items()]
+    folder = {name: "stage1" if r.adversary is None else
+              str(finetune_dir(Path(), name, seed, pass_).parent) for name, r in report_rows().items()}
+    wanted = [(name, r.label, folder[name]) for name, r in report_rows().items()]
     wanted.append(("adversary", "Ours' adversary", f"adversary/{TABLES['table5']['ours'].adversary}"))
     return [{"row": name, "label": label, "checkpoint": Path(root) / e["checkpoint"], "finished": e["finished"],
-             "parked": e["parked"]} for name, label, run in wanted if (e := runs.get((run, seed))) and e["checkpoint"]]
+             "done": e["done"], "parked": e["parked"]}
+            for name, label, run in wanted if (e := runs.get((run, seed))) and e["checkpoint"]]
 
 
-def table5_evaluation(root: str | Path, unfinished: bool = False, rows: Sequence[str] = ()
+def table5_evaluation(root: str | Path, unfinished: bool = False, rows: Sequence[str] = (), pass_: int | None = None
                       ) -> tuple[dict[str, Path], Path | None, list[str]]:
-    """What Table V's report evaluates under root: {row: checkpoint} of its policies in the paper's order (the
-    finished ones, or every one trained so far with `unfinished`; of `rows` only, where given), Ours' adversary
-    they face (None where it is untrained, parked or, without `unfinished`, unfinished) and a line for each of them
-    left out, saying what to do."""
-    found, left_out = table5_policies(root), []
+    """What Table V's report evaluates under root: {row: checkpoint} of its policies (finetunes of the pass) in the
+    paper's order (the finished ones, or every one trained so far with `unfinished`; of `rows` only, where given),
+    Ours' adversary they face (None where it is untrained, parked, short of the pass's length or, without
+    `unfinished`, unfinished) and a line for each of them left out, saying what to do."""
+    lengths = checked_pass(pass_)
+    found, left_out = table5_policies(root, pass_=pass_), []
     adversary = next((p for p in found if p["row"] == "adversary"), None)
+    at = f" --pass {pass_}" if pass_ else ""
+    short = adversary is not None and lengths is not None and adversary["done"] < lengths.attack
     if adversary is None:
-        left_out.append(f"Ours' adversary is not trained under {root}: train it first (`paper.py table5 ours`)")
+        left_out.append(f"Ours' adversary is not trained under {root}: train it first (`paper.py table5 ours{at}`)")
+    elif short:  # pass 1's adversary would judge pass 2's finetunes
+        left_out.append(f"Ours' adversary has {adversary['done']} iterations, short of pass {pass_}'s "
+                        f"{lengths.attack}: extend it first (`paper.py table5 ours{at} --stage attack`)")
     elif adversary["parked"]:
         left_out.append(f"Ours' adversary is parked in commit {adversary['parked'][:12]}: run `python scripts/paper.py "
                         f"unpark --root {root} --keep table5:ours` first")
@@ -59,7 +68,7 @@ def table5_evaluation(root: str | Path, unfinished: bool = False, rows: Sequence
             left_out.append(f"{p['row']} is not finished ({p['checkpoint'].name}): pass --unfinished to evaluate it")
         else:
             policies[p["row"]] = p["checkpoint"]
-    usable = adversary and not adversary["parked"] and (adversary["finished"] or unfinished)
+    usable = adversary and not short and not adversary["parked"] and (adversary["finished"] or unfinished)
     return policies, adversary["checkpoint"] if usable else None, left_out
 
 

@@ -3,21 +3,25 @@ its stages, run by `scripts/paper.py`; so are the rows beyond the paper (memory,
 
 A campaign lives under one root (default logs/paper), one folder per stage and seed: Stage I in
 ROOT/stage1/seed<S>, each adversary in ROOT/adversary/<name>/seed<S>, each finetune in
-ROOT/finetune/<row>/seed<S>. Later stages find the checkpoints of earlier ones through their
-summary.json, so rows that share an adversary (Ours and Ours w/o stochastic termination) train it
-once, and every row of every seed attacks and finetunes one Stage I victim, ROOT/stage1/seed1 (the
-default seed) unless --victim names another.
+ROOT/finetune/<row>/seed<S> (a pass after the first: ROOT/finetune/<row>/pass<P>/seed<S>). Later
+stages find the checkpoints of earlier ones through their summary.json, so rows that share an
+adversary (Ours and Ours w/o stochastic termination) train it once, and every row of every seed
+attacks and finetunes one Stage I victim, ROOT/stage1/seed1 (the default seed) unless --victim
+names another.
 
 ROOT/campaign.json records the root's reward set (Table II's `paper` unless the root's first command
 passes --reward-weights tuned): every stage of the root trains under it, and a command that asks for
 another is refused. Paper rows run equal lengths: Stage II's plateau is reported, never a stop.
+
+A pass (`--pass P`, PASSES) gives every row its stages' lengths: pass 1 the breadth-first 1,500 and 1,500, pass 2
+the paper's 3,000 (Stage II, extended in its folder) and 4,000 (Stage III, afresh from the victim against the longer
+adversary, as the paper's pipeline trains it, in the pass's own folder beside pass 1's).
 """
 
 from __future__ import annotations
 
 import json
 import shlex
-import statistics
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -145,8 +149,37 @@ def adversary_dir(root: Path, adversary: str, seed: int = VICTIM_SEED) -> Path:
     return Path(root) / "adversary" / adversary / f"seed{seed}"
 
 
-def finetune_dir(root: Path, row_name: str, seed: int = VICTIM_SEED) -> Path:
-    return Path(root) / "finetune" / row_name / f"seed{seed}"
+@dataclass(frozen=True)
+class Pass:
+    attack: int
+    """Stage II's iterations: one adversary folder across passes, extended to them."""
+    finetune: int
+    """Stage III's iterations, against the adversary at `attack` iterations or more, in the pass's own folder."""
+
+
+PASSES = {1: Pass(attack=1500, finetune=1500), 2: Pass(attack=3000, finetune=4000)}
+"""The campaign's passes (results/campaign/README.md): pass 1 breadth first, pass 2 the paper's lengths (Sec. III:
+Stage III 4,000; Stage II 8,000 in the paper, where 3,000 is what the device time allows)."""
+
+
+def checked_pass(pass_: int | None) -> Pass | None:
+    if pass_ is not None and pass_ not in PASSES:
+        raise UserError(f"--pass {pass_} is no pass: choose one of {', '.join(map(str, PASSES))}, or leave it out to "
+                        "set the lengths with --iterations")
+    return None if pass_ is None else PASSES[pass_]
+
+
+def finetune_dir(root: Path, row_name: str, seed: int = VICTIM_SEED, pass_: int | None = None) -> Path:
+    """A row's finetune of one pass (None: pass 1's folder, its lengths as the flags say)."""
+    folder = Path(root) / "finetune" / row_name
+    return (folder if pass_ in (None, 1) else folder / f"pass{pass_}") / f"seed{seed}"
+
+
+def adversary_ready(root: Path, adversary: str, seed: int = VICTIM_SEED, pass_: int | None = None) -> bool:
+    """Whether an adversary is finished, at the pass's Stage II length or beyond where a pass is given."""
+    adv_dir = adversary_dir(root, adversary, seed)
+    lengths = checked_pass(pass_)
+    return ledger.finished(adv_dir) and (lengths is None or ledger.reach(adv_dir) >= lengths.attack)
 
 
 def reward_set(root: Path, asked: str | None = None) -> str:
@@ -252,11 +285,12 @@ def _with_time_limit(flags: Sequence[str], minutes: float) -> list[str]:
 
 
 def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "finetune"], root: Path,
-               flags: Sequence[str], rewards: str = DEFAULT_REWARDS) -> list[str]:
-    """The `scripts/train.py` arguments of one stage of a row under the root's reward set (user flags last,
-    so they win)."""
-    r, seed = row(table, name), seed_of(flags)
-    flags = ["--reward-weights", rewards, *flags]
+               flags: Sequence[str], rewards: str = DEFAULT_REWARDS, pass_: int | None = None) -> list[str]:
+    """The `scripts/train.py` arguments of one stage of a row under the root's reward set, with the pass's length
+    for the stage (user flags last, so they win; Stage I is one run for every pass)."""
+    r, seed, lengths = row(table, name), seed_of(flags), checked_pass(pass_)
+    length = ["--iterations", str(getattr(lengths, stage))] if lengths and stage != "locomotion" else []
+    flags = ["--reward-weights", rewards, *length, *flags]
     if stage == "locomotion":
         return ["--task", "locomotion", "--log-dir", str(stage1_dir(root, seed)), *flags]
     stage1 = stage1_dir(root)
@@ -276,18 +310,20 @@ def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "fi
         return ["--task", "attack", "--log-dir", str(adv_dir), *victim, *adversary, "--no-plateau-stop", *flags]
     if _has(flags, "--adversary"):
         given = []
-    elif ledger.finished(adv_dir):
+    elif adversary_ready(root, r.adversary, seed, pass_):
         given = ["--adversary", _checkpoint(adv_dir)]
     else:
-        raise UserError(f"{table} row '{name}' needs the adversary '{r.adversary}', which is not finished under "
-                        f"{adv_dir}: run `python scripts/paper.py {table} {name} --stage attack` until it finishes, "
-                        "or pass --adversary")
-    return ["--task", "finetune", "--log-dir", str(finetune_dir(root, name, seed)), *victim, *given, *adversary,
-            *r.finetune, *flags]
+        at = f"--pass {pass_} " if pass_ else ""
+        short = f" at {lengths.attack} iterations ({ledger.reach(adv_dir)} so far)" if ledger.finished(adv_dir) else ""
+        raise UserError(f"{table} row '{name}' needs the adversary '{r.adversary}', which is not finished{short} "
+                        f"under {adv_dir}: run `python scripts/paper.py {table} {name} {at}--stage attack` until it "
+                        "finishes, or pass --adversary")
+    return ["--task", "finetune", "--log-dir", str(finetune_dir(root, name, seed, pass_)), *victim, *given,
+            *adversary, *r.finetune, *flags]
 
 
 def stage_reads(table: str, name: str, stage: Literal["locomotion", "attack", "finetune"], root: str | Path,
-                seed: int = VICTIM_SEED, flags: Sequence[str] = ()) -> list[Path]:
+                seed: int = VICTIM_SEED, flags: Sequence[str] = (), pass_: int | None = None) -> list[Path]:
     """The stage folders whose checkpoints one stage of a row trains on: its own (a resume), and the victim's and,
     for a finetune, its adversary's, unless flags name another (--victim, --adversary)."""
     r, root = row(table, name), Path(root)
@@ -297,15 +333,16 @@ def stage_reads(table: str, name: str, stage: Literal["locomotion", "attack", "f
     if stage == "attack":
         return [*victim, adversary_dir(root, r.adversary, seed)]
     adversary = [] if _has(flags, "--adversary") else [adversary_dir(root, r.adversary, seed)]
-    return [*victim, *adversary, finetune_dir(root, name, seed)]
+    return [*victim, *adversary, finetune_dir(root, name, seed, pass_)]
 
 
 def needs(table: str, name: str, root: str | Path, seed: int = VICTIM_SEED) -> list[Path]:
-    """The stage folders whose checkpoints a row's stages train on: its own Stage I, or the victim, its adversary
-    and its finetune."""
+    """The stage folders whose checkpoints a row's stages train on, in every pass: its own Stage I, or the victim, its
+    adversary and its finetunes."""
     r = row(table, name)
     stages = ["locomotion"] if r.adversary is None else ["attack"] + (["finetune"] if r.finetune is not None else [])
-    return list(dict.fromkeys(d for s in stages for d in stage_reads(table, name, s, root, seed)))
+    return list(dict.fromkeys(d for s in stages for p in PASSES for d in stage_reads(table, name, s, root, seed,
+                                                                                    pass_=p)))
 
 
 def keep_dirs(root: str | Path, keep: Sequence[str]) -> list[Path]:
@@ -340,31 +377,38 @@ def park(root: str | Path, keep: Sequence[str], carry: bool = False) -> list[str
     return parked
 
 
-def still_to_run(root: str | Path, seed: int = VICTIM_SEED) -> dict[str, list[str]]:
-    """Each table's stage folders (relative to root) that hold no finished run of `seed` yet, in the table's
-    order: Stage I, then each row's adversary (once, where rows share it), then its finetune."""
-    root = Path(root)
+def still_to_run(root: str | Path, seed: int = VICTIM_SEED, pass_: int | None = None) -> dict[str, list[str]]:
+    """Each table's stage folders (relative to root) that hold no finished run of `seed` yet (of the pass, where
+    given: an adversary short of its length counts), in the table's order: Stage I, then each row's adversary (once,
+    where rows share it), then its finetune."""
+    root, lengths = Path(root), checked_pass(pass_)
     left = {}
     for table, rows in TABLES.items():
-        dirs = []
+        dirs, short = [], set()
         for name, r in rows.items():
-            dirs += [stage1_dir(root, seed)] if r.adversary is None else [adversary_dir(root, r.adversary, seed)]
-            dirs += [finetune_dir(root, name, seed)] if r.finetune is not None else []
-        unfinished = [str(d.relative_to(root)) for d in dict.fromkeys(dirs) if not ledger.finished(d)]
+            if r.adversary is None:
+                dirs.append(stage1_dir(root, seed))
+            else:
+                dirs.append(adversary_dir(root, r.adversary, seed))
+                short |= {dirs[-1]} if lengths and ledger.reach(dirs[-1]) < lengths.attack else set()
+            dirs += [finetune_dir(root, name, seed, pass_)] if r.finetune is not None else []
+        unfinished = [str(d.relative_to(root)) for d in dict.fromkeys(dirs) if not ledger.finished(d) or d in short]
         if unfinished:
             left[table] = unfinished
     return left
 
 
 def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/paper",
-        flags: Sequence[str] = (), rewards: str | None = None) -> list[dict]:
+        flags: Sequence[str] = (), rewards: str | None = None, pass_: int | None = None) -> list[dict]:
     """Train the stages of one row and return their summaries. `all` trains the row's adversary
     unless it has finished already, then its finetune; a stage cut short by --time-limit-min resumes
     where it stopped on the next call, and a finished one named by --stage (or Stage I) is extended to a
-    larger --iterations (pass 2). Flags go to every stage trained, but --time-limit-min bounds the row: a later
-    stage trains for what the earlier ones left of it, less its setup. `rewards` (--reward-weights) must match the
-    root's set, which its first command records."""
+    larger --iterations. A pass (PASSES) sets each stage's length: its adversary extended to the pass's, then the
+    pass's own finetune. Flags go to every stage trained, but --time-limit-min bounds the row: a later stage trains
+    for what the earlier ones left of it, less its setup. `rewards` (--reward-weights) must match the root's set,
+    which its first command records."""
     r, root, seed = row(table, name), Path(root), seed_of(flags)
+    checked_pass(pass_)
     if _has(flags, "--reward-weights"):
         raise UserError("pass --reward-weights before the task flags, as paper.py's own option: the root records it")
     if r.adversary is None and stage != "all":
@@ -373,7 +417,7 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
     if r.adversary is None:
         stages = ["locomotion"]  # train_stage says so if it is finished, and extends it to a larger --iterations
     elif stage == "all":
-        stages = [] if ledger.finished(adversary_dir(root, r.adversary, seed)) else ["attack"]
+        stages = [] if adversary_ready(root, r.adversary, seed, pass_) else ["attack"]
         stages += ["finetune"] if r.finetune is not None else []
     elif stage == "finetune" and r.finetune is None:
         raise UserError(f"{table} row '{name}' has no finetune stage: use --stage attack")
@@ -389,108 +433,15 @@ def run(table: str, name: str, stage: Stage = "all", root: str | Path = "logs/pa
                       f"its {s} waits for the next call")
                 break
             stage_flags = _with_time_limit(flags, left)
-        args = stage_args(table, name, s, root, stage_flags, rewards)
+        args = stage_args(table, name, s, root, stage_flags, rewards, pass_)
         print("$ python scripts/train.py " + shlex.join(args))
         if chunks.would_train(args):  # what it trains on back in the tree, where it was parked
-            for restored in parking.restore(root, stage_reads(table, name, s, root, seed, flags)):
+            for restored in parking.restore(root, stage_reads(table, name, s, root, seed, flags, pass_)):
                 print(f"unparked {restored} (staged: commit it with this row's results)")
         summaries.append(chunks.train_stage(args))
-        if s == "attack" and "finetune" in stages and not ledger.finished(adversary_dir(root, r.adversary, seed)):
+        if s == "attack" and "finetune" in stages and not adversary_ready(root, r.adversary, seed, pass_):
             print(f"{table} {name}: adversary '{r.adversary}' not finished yet; its finetune waits for the next call")
             break
     if not stages:
         print(f"{table} {name}: already trained under {root}")
     return summaries
-
-
-def read_curve(log_dir: str | Path, metric: str) -> tuple[list[int], list[float]]:
-    """(iterations, values) of one logged scalar: from log_dir's curves.csv where it has the scalar (a campaign
-    run's, which spans every chunk; settled, as its statistics are: `ledger.settled_curves`), else from the
-    TensorBoard event files in log_dir."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    column = {tag: c for c, tag in ledger.CURVES.items()}.get(metric)
-    if column and (Path(log_dir) / "curves.csv").is_file():
-        return ledger.settled_curves(Path(log_dir), column)
-    acc = EventAccumulator(str(log_dir), size_guidance={"scalars": 0})
-    acc.Reload()
-    if metric not in acc.Tags()["scalars"]:
-        raise UserError(f"{log_dir} has no logged scalar {metric}: pass the log dir of a training run "
-                        "(it holds events.out.tfevents.*) and a --metric it logged")
-    events = acc.Scalars(metric)
-    return [e.step for e in events], [e.value for e in events]
-
-
-FIG2_METRIC = "/termination/count_per_step"
-"""Fig. 2's and Table IV's metric: IsaacLab's termination count per step, as the paper's values are (issue 20)."""
-
-
-def plot_fig2(log_dirs: Sequence[str | Path], out: str | Path, metric: str = FIG2_METRIC,
-              labels: Sequence[str] | None = None, smooth: int = 25) -> Path:
-    """One curve of `metric` against iterations per log dir, in one PNG (the shape of Fig. 2): each run's trailing
-    mean over `smooth` iterations, over its raw values drawn faint (smooth 1: the raw values alone)."""
-    from matplotlib.figure import Figure
-
-    if not log_dirs:
-        raise UserError("fig2 needs at least one log dir: pass them, or train Fig. 2's rows with "
-                        f"`python scripts/paper.py table4 ROW` (rows {', '.join(FIG2_ROWS)})")
-    fig = Figure(figsize=(7, 4.5))
-    ax = fig.add_subplot()
-    names = [Path(d).name for d in log_dirs]
-    for i, d in enumerate(log_dirs):  # runs of one name (seed1) are told apart by their folders
-        name = names[i] if names.count(names[i]) == 1 else "/".join(Path(d).parts[-2:])
-        steps, values = read_curve(d, metric)
-        line, = ax.plot(steps, ledger.trailing_mean(values, smooth), label=labels[i] if labels else name)
-        if smooth > 1:
-            ax.plot(steps, values, color=line.get_color(), alpha=0.2, linewidth=0.6)
-    ax.set(xlabel="iteration", ylabel=metric if smooth <= 1 else f"{metric}, mean of {smooth} iterations")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
-    return out
-
-
-def seeds(stage_dir: Path) -> list[int]:
-    """The seeds run under one stage's folder (its seed<S> subfolders)."""
-    return sorted(int(d.name[4:]) for d in stage_dir.glob("seed*") if d.name[4:].isdigit())
-
-
-def fig2_dirs(root: str | Path, table: str = "table4") -> tuple[list[Path], list[str]]:
-    """Log dirs and labels of the rows of FIGURE_ROWS[table] (Fig. 2's by default) that exist under root."""
-    if table not in FIGURE_ROWS:
-        raise UserError(f"fig2 has no --table {table}: choose one of {', '.join(FIGURE_ROWS)}")
-    rows = [TABLES[table][n] for n in FIGURE_ROWS[table]]
-    found = []
-    for r in rows:
-        runs = seeds(Path(root) / "adversary" / r.adversary)
-        found += [(adversary_dir(Path(root), r.adversary, s), r.label if len(runs) == 1 else f"{r.label}, seed {s}")
-                  for s in runs]
-    found = [(d, label) for d, label in found if d.is_dir()]
-    return [d for d, _ in found], [label for _, label in found]
-
-
-def mean_std(values: list[float]) -> str:
-    """"mean ± std (n seeds)", the paper's ± being a standard deviation over runs."""
-    if not values:
-        return "–"
-    std = f" ± {statistics.stdev(values):.3f}" if len(values) > 1 else ""
-    return f"{statistics.mean(values):.3f}{std} ({len(values)} seed{'s' if len(values) > 1 else ''})"
-
-
-def table4(root: str | Path, table: str = "table4") -> str:
-    """Table IV from the adversaries' curves: the count per step over each finished run's last
-    ledger.TABLE4_TAIL iterations, mean ± std over seeds, with the env count and iterations it was taken at
-    (the count grows with the env count); runs still training are counted apart."""
-    entries = ledger.ledger(root)
-    lines = ["| Method | Episode termination metric (count per step) | envs | iterations | still training |",
-             "|---|---|---|---|---|"]
-    for r in TABLES[table].values():
-        runs = [e for e in entries if e["run"] == f"adversary/{r.adversary}"]
-        done = [e for e in runs if e["finished"]]
-        values = [e["count_per_step"] for e in done if e["count_per_step"] is not None]
-        envs, its = {e["num_envs"] for e in done}, {e["done"] for e in done}
-        lines.append(f"| {r.label} | {mean_std(values)} | {', '.join(map(str, sorted(envs))) or '–'} | "
-                     f"{', '.join(map(str, sorted(its))) or '–'} | {len(runs) - len(done)} |")
-    return "\n".join(lines)

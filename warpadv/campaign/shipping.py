@@ -31,11 +31,12 @@ STAGES = {"victim": "I (locomotion): the campaign's victim", "adversary": "II (a
           "finetuned": "III (finetune): Table V's Ours row, the victim finetuned under Ours' adversary"}
 
 
-def shipped_runs(root: Path, seed: int = VICTIM_SEED) -> dict[str, Path]:
-    """{role: stage folder} of what ships from root, or one line naming what is not ready and what to run."""
+def shipped_runs(root: Path, seed: int = VICTIM_SEED, pass_: int | None = None) -> dict[str, Path]:
+    """{role: stage folder} of what ships from root (Ours' finetune of the pass), or one line naming what is not
+    ready and what to run."""
     ours = TABLES["table5"]["ours"]
     runs = {"victim": stage1_dir(root, seed), "adversary": adversary_dir(root, ours.adversary, seed),
-            "finetuned": finetune_dir(root, "ours", seed)}
+            "finetuned": finetune_dir(root, "ours", seed, pass_)}
     verdict = ledger.read_campaign(root).get("victim")
     if not (verdict and verdict["accepted"] and ledger.judged(verdict, ledger.newest_checkpoint(runs["victim"]))):
         raise UserError(f"{root}'s Stage I is not judged its victim: evaluate it and run `python scripts/paper.py "
@@ -45,8 +46,9 @@ def shipped_runs(root: Path, seed: int = VICTIM_SEED) -> dict[str, Path]:
             raise UserError(f"{run}'s checkpoint is parked (the {role} that ships): run `python scripts/paper.py "
                             f"unpark --root {root}` first")
         if ledger.newest_checkpoint(run) is None or not ledger.finished(run):
+            at = f" --pass {pass_}" if pass_ else ""
             raise UserError(f"{run} is not a finished run (the {role} that ships): train it to its end with "
-                            f"`python scripts/paper.py table5 ours --root {root} ...` first")
+                            f"`python scripts/paper.py table5 ours{at} --root {root} ...` first")
     return runs
 
 
@@ -130,14 +132,15 @@ def record(role: str, run: Path, checkpoint: Path, digest: str, shipped: Path, e
     }
 
 
-def ship(root: str | Path, report: str | Path | None = None, dest: Path | None = None) -> list[Path]:
+def ship(root: str | Path, report: str | Path | None = None, pass_: int | None = None, dest: Path | None = None
+         ) -> list[Path]:
     """Copy root's victim, Ours' adversary and Ours' finetune over the shipped policies (in dest, default
     assets/policies) with their records; `report` is a Table V results.json whose Baseline and Ours rows the records
     take. Each run's checkpoint becomes a link to its shipped copy (`link_to_shipped`). Returns the files written."""
     root, report = Path(root), Path(report) if report is not None else None
     if report is not None and not report.is_file():
         raise UserError(f"--report {report} is no file: give a Table V report's results.json (paper.py evaluate)")
-    runs = shipped_runs(root)
+    runs = shipped_runs(root, pass_=pass_)
     checkpoints = {role: ledger.newest_checkpoint(run) for role, run in runs.items()}
     shipping = {role: (path, file_digest(path)) for role, path in checkpoints.items()}
     data = json.loads(report.read_text()) if report is not None else None
