@@ -112,8 +112,8 @@ def test_ship_says_what_is_not_ready_and_writes_nothing(campaign: Path, tmp_path
     stale = _report(campaign, tmp_path, baseline=campaign / RUNS["adversary"][0] / "model_1499.pt")
     with pytest.raises(UserError, match="evaluated another baseline or adversary than .*camp/stage1/seed1/model_1999"):
         shipping.ship(campaign, stale, dest=dest)
-    with pytest.raises(UserError, match=r"finetune/ours/pass2/seed1 is not a finished run \(the finetuned that ships\): "
-                                        r"train it .*table5 ours --pass 2 --root"):
+    with pytest.raises(UserError, match=r"finetune/ours/pass2/seed1 is not a finished run \(the finetuned that "
+                                        r"ships\): train it .*table5 ours --pass 2 --root"):
         shipping.ship(campaign, pass_=2, dest=dest)  # pass 2's finetune, not trained yet
     with pytest.raises(UserError, match="--report nope.json is no file"):
         shipping.ship(campaign, "nope.json", dest=dest)
