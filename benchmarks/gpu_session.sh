@@ -35,7 +35,8 @@
 #            their env steps over the span from the first start to the last end of training, so a process that
 #            trains alone for a while lowers it) against bench's single process; writes the Stage I rows worth
 #            running side by side to /tmp/gpu/stage1_rows
-#   paper    rows of scripts/paper.py (ROWS="table5:baseline:1 table4:full:2", table:row:seed[:root]; default:
+#   paper    rows of scripts/paper.py (ROWS="table5:baseline:1 table4:full:2", table:row:seed[:root][@pass], @2: the
+#            row's pass 2, `paper.py --pass`, so that one call mixes passes; default:
 #            sbs's choice, else table5:baseline:1), ROWS_AT_ONCE (default 2) side by side and the next as one ends,
 #            each for PAPER_MIN minutes (at most what the deadline leaves), in the committed campaign root
 #            results/campaign or the one a row names; PAPER_FLAGS go to every row; on cuda the GPU's load and memory
@@ -63,8 +64,10 @@ done
   || bad "DEADLINE_S=$DEADLINE_S is not a whole number of seconds from 120 on (each stage keeps a margin of up to 60 s): set it like DEADLINE_S=560, or unset it"
 [ -z "${PAPER_MIN:-}" ] || [[ $PAPER_MIN =~ ^[0-9]*\.?[0-9]+$ && $PAPER_MIN =~ [1-9] ]] || bad "PAPER_MIN=$PAPER_MIN is not a number of minutes above 0: set it like PAPER_MIN=8, or unset it for the call's deadline"
 for r in ${ROWS:-}; do
-  [[ $r =~ ^(table[45]|memory|share):[a-z0-9_]+:[1-9][0-9]*(:results/campaign[A-Za-z0-9_-]*)?$ ]] \
-    || bad "ROWS entry '$r' is not table:row:seed[:root]: write it like table5:baseline:1 or table4:full:2:results/campaign-tuned"
+  [[ $r =~ ^(table[45]|memory|share):[a-z0-9_]+:[1-9][0-9]*(:results/campaign[A-Za-z0-9_-]*)?(@[1-9][0-9]*)?$ ]] \
+    || bad "ROWS entry '$r' is not table:row:seed[:root][@pass]: write it like table5:baseline:1, table4:full:2:results/campaign-tuned or table4:full:1@2"
+  [[ $r != *@* ]] || ! [[ " ${PAPER_FLAGS:-} " =~ " --iterations"[=\ ] ]] \
+    || bad "ROWS entry '$r' names a pass and PAPER_FLAGS an --iterations, which would override the pass's lengths: drop one"
 done
 case ${EVAL_SET:-stage1} in stage1|table5) ;; *) bad "EVAL_SET=$EVAL_SET is neither stage1 nor table5: set one, or unset it for stage1" ;; esac
 for stage in "$@"; do case $stage in cudatest|grubench|checks|sbs|paper|factors|eval|cache|pack) ;;
@@ -193,12 +196,13 @@ PY
       done
       if (( $(left) < margin + 60 )); then echo "$r: $(left) s to the deadline, not started: it waits for the next call"; continue; fi
       minutes=$(python3 -c "print(min(($(left) - $margin) / 60, ${PAPER_MIN:-1e9}))")
-      IFS=: read -r table row seed root <<< "$r"; root=${root:-$ROOT}; stamp=$(date -u +%Y-%m-%dT%H%M%S)
+      pass=; [[ $r == *@* ]] && pass=${r##*@}
+      IFS=: read -r table row seed root <<< "${r%@*}"; root=${root:-$ROOT}; stamp=$(date -u +%Y-%m-%dT%H%M%S)
       log=$L/$(basename "$root")_${table}_${row}_${seed}_$stamp.log  # a call's second paper stage keeps the first's log
       echo "$log $root/console/${stamp}_${table}_${row}_$seed.log.gz" >> "$W/console_logs"
       echo "$r: started at $stamp for $minutes min"
       timeout "$(left 20)" python3 scripts/paper.py "$table" "$row" --root "$root" --device "$DEVICE" --seed "$seed" \
-        --time-limit-min "$minutes" ${PAPER_FLAGS:-} > "$log" 2>&1 & rows+=($!)
+        --time-limit-min "$minutes" ${pass:+--pass "$pass"} ${PAPER_FLAGS:-} > "$log" 2>&1 & rows+=($!)
     done
     for pid in "${rows[@]}"; do wait "$pid" 2> /dev/null; done  # not a bare wait: the monitor never ends
     [ -n "$monitor" ] && kill "$monitor" 2> /dev/null

@@ -346,12 +346,13 @@ def needs(table: str, name: str, root: str | Path, seed: int = VICTIM_SEED) -> l
 
 
 def keep_dirs(root: str | Path, keep: Sequence[str]) -> list[Path]:
-    """The folders under root that `paper.py park --keep` keeps: each row given as table:row[:seed] (what its stages
-    train on, `needs`), or each folder relative to root (every run under it: `finetune` keeps all the finetunes)."""
+    """The folders under root that `paper.py park --keep` keeps: each row given as table:row[:seed][@pass] (what its
+    stages train on in every pass, `needs`: gpu_session.sh's ROWS as they are), or each folder relative to root (every
+    run under it: `finetune` keeps all the finetunes)."""
     dirs = []
     for k in keep:
         if ":" in k:
-            table, name, *rest = k.split(":")
+            table, name, *rest = k.partition("@")[0].split(":")
             if len(rest) > 1 or (rest and not rest[0].isdigit()):
                 raise UserError(f"--keep {k} is neither table:row[:seed] nor a folder: write it like table5:ours:1 "
                                 "or finetune/ours")
