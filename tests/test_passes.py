@@ -96,3 +96,18 @@ def test_a_bad_pass_is_refused_in_one_line_before_anything_builds(tmp_path: Path
                              str(tmp_path / "camp"), "--pass", given], capture_output=True, text=True, timeout=120)
     assert result.returncode != 0 and line in result.stderr.strip().splitlines()[-1]
     assert not (tmp_path / "camp").exists()
+
+
+@pytest.mark.parametrize("rows, flags, line", [
+    ("table4:full:1@x", "", "ROWS entry 'table4:full:1@x' is not table:row:seed[:root][@pass]"),
+    ("table4:full:1@2", "--ppo.tf32 --iterations=3000", "ROWS entry 'table4:full:1@2' names a pass and PAPER_FLAGS an "
+                                                        "--iterations, which would override the pass's lengths")])
+def test_gpu_session_refuses_a_rows_pass_it_cannot_run_in_one_line(tmp_path: Path, rows: str, flags: str,
+                                                                   line: str) -> None:
+    """A device call's rows name their pass (gpu_session.sh's ROWS, table:row:seed@pass); a bad one stops the call
+    before the kit or a compile is spent on it."""
+    result = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_session.sh"), "paper"], capture_output=True,
+                            text=True, timeout=60, cwd=tmp_path, env={"PATH": "/usr/bin:/bin", "ROWS": rows,
+                                                                      "PAPER_FLAGS": flags, "OUT": str(tmp_path)})
+    [said] = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and said.startswith(f"gpu_session.sh: {line}") and not list(tmp_path.iterdir())
