@@ -44,9 +44,10 @@
 #   factors  the solver variants of warpadv/evaluation/bench.py FACTORS, with the shipped walker
 #   eval     evaluate.py report at the paper's 240 agents on the GPU, sim-to-sim left to the CPU (--budget.sim2sim-trials
 #            0): EVAL_POLICIES="name ckpt ..." (default: each campaign root's newest Stage I checkpoint of seed 1 and the
-#            shipped walker; EVAL_SET=table5: ROOT's Table V rows trained so far, finished or not, against ROOT's Ours
-#            adversary, or nothing where it is untrained or parked) against ADVERSARY (default: the shipped one; it
-#            overrides Ours'), EVAL_FLAGS to the report; returns report.tgz (`paper.py evaluate`: the cpu's, resumable)
+#            shipped walker; EVAL_SET=table5: ROOT's Table V rows trained so far, finished or not, those of pass EVAL_PASS
+#            where set, against ROOT's Ours adversary, or nothing where it is untrained, parked or short of the pass)
+#            against ADVERSARY (default: the shipped one; it overrides Ours'), EVAL_FLAGS to the report; returns
+#            report.tgz (`paper.py evaluate`: the cpu's, resumable)
 #   cache    Warp's kernel cache into $OUT, and how many of its CUDA modules this machine compiled (those with a .cu
 #            source newer than the carried cache's unpacking); `paper.py unpack` joins it into .warpcache.tgz.
 #            .warpcache.tgz (git-ignored) travels with the last kit part, so a fresh machine skips the compile; without
@@ -66,9 +67,13 @@ done
 for r in ${ROWS:-}; do
   [[ $r =~ ^(table[45]|memory|share):[a-z0-9_]+:[1-9][0-9]*(:results/campaign[A-Za-z0-9_-]*)?(@[1-9][0-9]*)?$ ]] \
     || bad "ROWS entry '$r' is not table:row:seed[:root][@pass]: write it like table5:baseline:1, table4:full:2:results/campaign-tuned or table4:full:1@2"
-  [[ $r != *@* ]] || ! [[ " ${PAPER_FLAGS:-} " =~ " --iterations"[=\ ] ]] \
-    || bad "ROWS entry '$r' names a pass and PAPER_FLAGS an --iterations, which would override the pass's lengths: drop one"
+  if [[ " ${PAPER_FLAGS:-} " =~ " --iterations"[=\ ] ]]; then
+    [[ $r != *@* ]] || bad "ROWS entry '$r' names a pass and PAPER_FLAGS an --iterations, which paper.py refuses beside a pass: drop one"
+  else  # the tasks' default lengths would become the run's target, past the pass it is in
+    [[ $r == *@* ]] || bad "ROWS entry '$r' names no pass and PAPER_FLAGS no --iterations: write it $r@1 or $r@2, or give PAPER_FLAGS an --iterations"
+  fi
 done
+[ -z "${EVAL_PASS:-}" ] || [[ $EVAL_PASS =~ ^[1-9][0-9]*$ ]] || bad "EVAL_PASS=$EVAL_PASS is no pass number: set it like EVAL_PASS=2, or unset it for pass 1's folders"
 case ${EVAL_SET:-stage1} in stage1|table5) ;; *) bad "EVAL_SET=$EVAL_SET is neither stage1 nor table5: set one, or unset it for stage1" ;; esac
 for stage in "$@"; do case $stage in cudatest|grubench|checks|sbs|paper|factors|eval|cache|pack) ;;
   *) bad "unknown stage '$stage': choose from cudatest grubench checks sbs paper factors eval cache pack, one word each" ;;
@@ -216,14 +221,14 @@ PY
     rm -rf "$W/report"  # a warm machine keeps /tmp/gpu: no earlier call's report comes back as this one's
     adversary=${ADVERSARY:-assets/policies/adversary.pt}
     if [ ${#eval_policies[@]} -eq 0 ]; then  # EVAL_SET's policies, trained so far, as name and checkpoint lines
-      mapfile -t eval_policies < <(python3 - "${EVAL_SET:-stage1}" "$ROOT" results/campaign* <<'PY'
+      mapfile -t eval_policies < <(python3 - "${EVAL_SET:-stage1}" "$ROOT" "${EVAL_PASS:-}" results/campaign* <<'PY'
 import os, sys
 from warpadv.campaign.evaluation import stage1_policies, table5_evaluation
-eval_set, root, roots = sys.argv[1], sys.argv[2], sys.argv[3:]
-# table5: ROOT's Baseline and finetunes trained so far, then Ours' adversary; stage1: every root's Stage I of seed 1,
-# then the shipped walker
+eval_set, root, pass_, roots = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
+# table5: ROOT's Baseline and finetunes (of EVAL_PASS) trained so far, then Ours' adversary; stage1: every root's
+# Stage I of seed 1, then the shipped walker
 if eval_set == "table5":
-    policies, adversary, left_out = table5_evaluation(root, unfinished=True)
+    policies, adversary, left_out = table5_evaluation(root, unfinished=True, pass_=int(pass_) if pass_ else None)
     for line in left_out:
         print(f"eval: {line}", file=sys.stderr)
     if adversary is None and not os.environ.get("ADVERSARY"):

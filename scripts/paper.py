@@ -30,7 +30,7 @@ no_stochastic_half, no_privileged_half, no_rnd_half; Table V's report evaluates 
 Task flags (--num-envs, --iterations, --device, --seed, --victim,
 ...) go to every stage the command trains; each seed trains in its own folder. --pass gives each stage the pass's
 length (pass 1: Stage II and III 1,500; pass 2: Stage II 3,000, extended in its folder, and Stage III 4,000, afresh
-against it in finetune/ROW/pass2/); --iterations still wins. A root's first command
+against it in finetune/ROW/pass2/); --iterations beside it is refused. A root's first command
 records its reward set (default paper, Table II) and every later stage of it inherits that set.
 park and unpark stage their changes for the commit that follows: a parked checkpoint lives in git history,
 recorded in ROOT/parked.json, and a row that needs it unparks it first. --keep takes rows (table5:ours:1:

@@ -495,7 +495,8 @@ def test_table5_evaluation_takes_the_finished_policies_and_says_what_it_left_out
     result = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "evaluate", "--root",
                              str(tmp_path / "none"), "--out", str(tmp_path / "report")], capture_output=True, text=True)
     assert result.returncode != 0 and result.stderr.strip().splitlines()[-1].endswith(
-        "Ours' adversary is not trained under " f"{tmp_path / 'none'}: train it first (`paper.py table5 ours`); "
+        "Ours' adversary is not trained under " f"{tmp_path / 'none'}: train it first (`paper.py table5 ours --root "
+        f"{tmp_path / 'none'}`); "
         "nothing was evaluated")
     assert not (tmp_path / "report").exists()
 

@@ -37,8 +37,9 @@ def test_a_pass_gives_each_stage_its_length_and_each_finetune_its_folder(tmp_pat
     _finished(experiments.adversary_dir(tmp_path, "full"), 1500)
     attack = experiments.stage_args("table5", "ours", "attack", tmp_path, (), pass_=2)
     assert _value(attack, "--iterations") == "3000" and _value(attack, "--log-dir").endswith("adversary/full/seed1")
-    assert _value(experiments.stage_args("table5", "ours", "attack", tmp_path, ("--iterations", "8000"), pass_=2),
-                  "--iterations") == "8000"  # the user's flags win
+    with pytest.raises(UserError, match=r"--pass 2 sets each stage's length \(Stage II 3000, Stage III 4000\): drop "
+                                        "--iterations, or drop --pass"):
+        experiments.stage_args("table5", "ours", "attack", tmp_path, ("--iterations=8000",), pass_=2)
     pass1 = experiments.stage_args("table5", "ours", "finetune", tmp_path, (), pass_=1)
     assert _value(pass1, "--iterations") == "1500" and _value(pass1, "--log-dir").endswith("finetune/ours/seed1")
     assert _value(pass1, "--adversary").endswith("adversary/full/seed1/model_1499.pt")
@@ -46,7 +47,7 @@ def test_a_pass_gives_each_stage_its_length_and_each_finetune_its_folder(tmp_pat
     assert "--iterations" not in experiments.stage_args("table5", "baseline", "locomotion", tmp_path, (), pass_=2)
     with pytest.raises(UserError, match=r"needs the adversary 'full', which is not finished at 3000 iterations \(1500 "
                                         r"so far\) under .*: run `python scripts/paper.py table5 ours --pass 2 --stage "
-                                        "attack` until it finishes, or pass --adversary"):
+                                        "attack --root .*` until it finishes, or pass --adversary"):
         experiments.stage_args("table5", "ours", "finetune", tmp_path, (), pass_=2)
     assert experiments.still_to_run(tmp_path, pass_=2)["table5"][6:] == [
         "adversary/full/seed1", "finetune/no_stochastic/pass2/seed1", "finetune/ours/pass2/seed1"]
@@ -58,6 +59,11 @@ def test_a_pass_gives_each_stage_its_length_and_each_finetune_its_folder(tmp_pat
         experiments.stage_args("table5", "ours", "attack", tmp_path, (), pass_=3)
     kept = experiments.needs("table5", "ours", tmp_path)  # park keeps every pass's finetune of a row it runs
     assert {experiments.finetune_dir(tmp_path, "ours", pass_=p) for p in (1, 2)} <= set(kept)
+    assert experiments.keep_dirs(tmp_path, ["table5:ours:1@2"]) == [  # gpu_session.sh's ROWS, as they are
+        experiments.stage1_dir(tmp_path), experiments.adversary_dir(tmp_path, "full"),
+        experiments.finetune_dir(tmp_path, "ours", pass_=2)]
+    with pytest.raises(UserError, match=r"--keep table5:ours:1@x is neither table:row\[:seed\]\[@pass\] nor a folder"):
+        experiments.keep_dirs(tmp_path, ["table5:ours:1@x"])
 
 
 def test_pass_2_extends_the_adversary_then_finetunes_afresh_beside_pass_1(tmp_path: Path,
@@ -69,8 +75,8 @@ def test_pass_2_extends_the_adversary_then_finetunes_afresh_beside_pass_1(tmp_pa
     pass1 = experiments.finetune_dir(tmp_path, "ours")
     before = (pass1 / "progress.json").read_text()
     _, short, left_out = evaluation.table5_evaluation(tmp_path, pass_=2)
-    assert short is None and left_out[0] == ("Ours' adversary has 1 iterations, short of pass 2's 2: extend it first "
-                                             "(`paper.py table5 ours --pass 2 --stage attack`)")
+    assert short is None and left_out[0] == ("Ours' adversary has trained 1 of pass 2's 2 iterations: extend it first "
+                                             f"(`paper.py table5 ours --pass 2 --stage attack --root {tmp_path}`)")
     [adversary2, finetune2] = experiments.run("table5", "ours", root=tmp_path, flags=SMOKE, pass_=2)
     assert (adversary2["start_iteration"], adversary2["iterations"]) == (1, 1)  # pass 1's adversary, extended
     pass2 = experiments.finetune_dir(tmp_path, "ours", pass_=2)
@@ -87,6 +93,16 @@ def test_pass_2_extends_the_adversary_then_finetunes_afresh_beside_pass_1(tmp_pa
     assert {e["run"] for e in ledger.ledger(tmp_path)} >= {"finetune/ours", "finetune/ours/pass2"}
     assert experiments.run("table5", "ours", root=tmp_path, flags=SMOKE, pass_=2)[0]["checkpoint"] == \
         finetune2["checkpoint"]  # finished: nothing trains again
+    # pass 1 after pass 2: its finetune faced the adversary it recorded, which the extension pruned from the tree
+    assert not Path(adversary1["checkpoint"]).exists()
+    [again] = experiments.run("table5", "ours", root=tmp_path, flags=SMOKE, pass_=1)
+    assert Path(again["checkpoint"]).parent == pass1 and (pass1 / "progress.json").read_text() == before
+    with pytest.raises(UserError, match="the adversary 'full' has trained 2 iterations, pass 2's length: pass 1's "
+                                        "finetunes faced it at 1. Train this one with --pass 2"):
+        experiments.run("table5", "no_stochastic", root=tmp_path, flags=SMOKE, pass_=1)  # a fresh pass-1 finetune
+    (pass1 / "progress.json").write_text(json.dumps({**json.loads(before), "finished": False}))
+    with pytest.raises(UserError, match=f"{pass1} trains against .*model_0.pt, which the tree no longer holds"):
+        experiments.run("table5", "ours", root=tmp_path, flags=SMOKE, pass_=1)  # cut short: no resume
 
 
 @pytest.mark.parametrize("given, line", [("3", "--pass 3 is no pass: choose one of 1, 2"),
@@ -98,16 +114,18 @@ def test_a_bad_pass_is_refused_in_one_line_before_anything_builds(tmp_path: Path
     assert not (tmp_path / "camp").exists()
 
 
-@pytest.mark.parametrize("rows, flags, line", [
-    ("table4:full:1@x", "", "ROWS entry 'table4:full:1@x' is not table:row:seed[:root][@pass]"),
-    ("table4:full:1@2", "--ppo.tf32 --iterations=3000", "ROWS entry 'table4:full:1@2' names a pass and PAPER_FLAGS an "
-                                                        "--iterations, which would override the pass's lengths")])
-def test_gpu_session_refuses_a_rows_pass_it_cannot_run_in_one_line(tmp_path: Path, rows: str, flags: str,
-                                                                   line: str) -> None:
-    """A device call's rows name their pass (gpu_session.sh's ROWS, table:row:seed@pass); a bad one stops the call
-    before the kit or a compile is spent on it."""
+@pytest.mark.parametrize("knobs, line", [
+    ({"ROWS": "table4:full:1@x"}, "ROWS entry 'table4:full:1@x' is not table:row:seed[:root][@pass]"),
+    ({"ROWS": "table4:full:1@2", "PAPER_FLAGS": "--ppo.tf32 --iterations=3000"},
+     "ROWS entry 'table4:full:1@2' names a pass and PAPER_FLAGS an --iterations, which paper.py refuses beside a pass"),
+    ({"ROWS": "memory:gru_full:1 table4:full:1@2", "PAPER_FLAGS": "--ppo.tf32"},
+     "ROWS entry 'memory:gru_full:1' names no pass and PAPER_FLAGS no --iterations: write it memory:gru_full:1@1 or"),
+    ({"EVAL_PASS": "two"}, "EVAL_PASS=two is no pass number")])
+def test_gpu_session_refuses_a_pass_it_cannot_run_in_one_line(tmp_path: Path, knobs: dict, line: str) -> None:
+    """A device call's rows name their pass (gpu_session.sh's ROWS, table:row:seed@pass), its Table V evaluation too
+    (EVAL_PASS); a bad one stops the call before the kit or a compile is spent on it."""
     result = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_session.sh"), "paper"], capture_output=True,
-                            text=True, timeout=60, cwd=tmp_path, env={"PATH": "/usr/bin:/bin", "ROWS": rows,
-                                                                      "PAPER_FLAGS": flags, "OUT": str(tmp_path)})
+                            text=True, timeout=60, cwd=tmp_path,
+                            env={"PATH": "/usr/bin:/bin", "OUT": str(tmp_path), **knobs})
     [said] = result.stderr.strip().splitlines()
     assert result.returncode == 2 and said.startswith(f"gpu_session.sh: {line}") and not list(tmp_path.iterdir())

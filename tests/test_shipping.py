@@ -59,11 +59,19 @@ def _report(campaign: Path, tmp_path: Path, baseline: Path | None = None) -> Pat
     return report
 
 
+def _faced(campaign: Path, adversary: Path) -> None:
+    """Record the adversary Ours' finetune trained against, as its chunks' arguments do."""
+    progress = campaign / RUNS["finetuned"][0] / "progress.json"
+    ran = json.loads(progress.read_text())
+    progress.write_text(json.dumps({**ran, "args": [*ran["args"], "--adversary", str(adversary)]}))
+
+
 @pytest.fixture
 def campaign(tmp_path: Path) -> Path:
     root = tmp_path / "camp"
     for folder, task, first, target in RUNS.values():
         _run(root / folder, task, first, target)
+    _faced(root, root / RUNS["adversary"][0] / "model_1499.pt")
     verdict = {"checkpoint": "camp/stage1/seed1/model_1999.pt", "accepted": True, "fall_rate": 0.066}
     (root / "campaign.json").write_text(json.dumps({"reward_weights": "paper", "victim": verdict}))
     return root
@@ -115,6 +123,10 @@ def test_ship_says_what_is_not_ready_and_writes_nothing(campaign: Path, tmp_path
     with pytest.raises(UserError, match=r"finetune/ours/pass2/seed1 is not a finished run \(the finetuned that "
                                         r"ships\): train it .*table5 ours --pass 2 --root"):
         shipping.ship(campaign, pass_=2, dest=dest)  # pass 2's finetune, not trained yet
+    _faced(campaign, campaign / RUNS["adversary"][0] / "model_749.pt")  # pass 1's, before pass 2 extended it
+    with pytest.raises(UserError, match=r"finetune/ours/seed1 trained against .*model_749.pt, not the adversary that "
+                                        r"ships \(.*model_1499.pt\): ship the pass whose finetune faced it"):
+        shipping.ship(campaign, dest=dest)
     with pytest.raises(UserError, match="--report nope.json is no file"):
         shipping.ship(campaign, "nope.json", dest=dest)
     checkpoint = campaign / RUNS["finetuned"][0] / "model_3499.pt"

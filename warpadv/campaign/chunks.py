@@ -98,8 +98,12 @@ def train_stage(args: list[str]) -> dict:
     from ..tasks import FinetuneTask
 
     task = _task(args)
-    task.validate()  # bad input fails here, before this folder's record changes
     log_dir = Path(task.log_dir)
+    done = ledger.read_progress(log_dir)
+    if done and done["finished"] and done["target"] == task.iterations and _experiment(done["args"]) == _experiment(
+            args):  # nothing trains: its inputs need not be here (a finetune's adversary trained on in a later pass)
+        return _finished_already(log_dir, done)
+    task.validate()  # bad input fails here, before this folder's record changes
     with _only_writer(log_dir):
         record_killed_chunk(log_dir)  # held alone: a chunk start left behind is one a kill cut off
         progress = ledger.read_progress(log_dir)
@@ -115,8 +119,7 @@ def train_stage(args: list[str]) -> dict:
         elif task.iterations != progress["target"]:  # a longer (or shorter) target: pass 2 extends pass 1
             progress["target"], progress["finished"] = task.iterations, progress["done"] >= task.iterations
         if progress["finished"]:
-            print(f"{log_dir}: finished already ({progress['done']} iterations)")
-            return json.loads((log_dir / "summary.json").read_text())
+            return _finished_already(log_dir, progress)
         progress["args"] = args
         newest = ledger.newest_checkpoint(log_dir)
         if newest is None and progress["done"] > 0:  # a fresh start here would silently throw its iterations away
@@ -158,6 +161,11 @@ def train_stage(args: list[str]) -> dict:
         (log_dir / PENDING).unlink()
         _tidy(log_dir)
     return summary
+
+
+def _finished_already(log_dir: Path, progress: dict) -> dict:
+    print(f"{log_dir}: finished already ({progress['done']} iterations)")
+    return json.loads((log_dir / "summary.json").read_text())
 
 
 PENDING = "chunk.json"

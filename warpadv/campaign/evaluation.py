@@ -48,10 +48,11 @@ def table5_evaluation(root: str | Path, unfinished: bool = False, rows: Sequence
     at = f" --pass {pass_}" if pass_ else ""
     short = adversary is not None and lengths is not None and adversary["done"] < lengths.attack
     if adversary is None:
-        left_out.append(f"Ours' adversary is not trained under {root}: train it first (`paper.py table5 ours{at}`)")
+        left_out.append(f"Ours' adversary is not trained under {root}: train it first (`paper.py table5 ours{at} "
+                        f"--root {root}`)")
     elif short:  # pass 1's adversary would judge pass 2's finetunes
-        left_out.append(f"Ours' adversary has {adversary['done']} iterations, short of pass {pass_}'s "
-                        f"{lengths.attack}: extend it first (`paper.py table5 ours{at} --stage attack`)")
+        left_out.append(f"Ours' adversary has trained {adversary['done']} of pass {pass_}'s {lengths.attack} "
+                        f"iterations: extend it first (`paper.py table5 ours{at} --stage attack --root {root}`)")
     elif adversary["parked"]:
         left_out.append(f"Ours' adversary is parked in commit {adversary['parked'][:12]}: run `python scripts/paper.py "
                         f"unpark --root {root} --keep table5:ours` first")
@@ -78,6 +79,7 @@ def stage1_policies(roots: Sequence[str | Path], seed: int = VICTIM_SEED) -> lis
     found = []
     for root in map(Path, roots):
         found += [{"row": f"{root.name}_stage1", "label": f"{root.name}'s Stage I",
-                   "checkpoint": root / e["checkpoint"], "finished": e["finished"], "parked": e["parked"]}
+                   "checkpoint": root / e["checkpoint"], "finished": e["finished"], "done": e["done"],
+                   "parked": e["parked"]}
                   for e in ledger.ledger(root) if e["run"] == "stage1" and e["seed"] == seed and e["checkpoint"]]
     return found

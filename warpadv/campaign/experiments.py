@@ -289,6 +289,9 @@ def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "fi
     """The `scripts/train.py` arguments of one stage of a row under the root's reward set, with the pass's length
     for the stage (user flags last, so they win; Stage I is one run for every pass)."""
     r, seed, lengths = row(table, name), seed_of(flags), checked_pass(pass_)
+    if lengths and _flag_at(flags, "--iterations"):
+        raise UserError(f"--pass {pass_} sets each stage's length (Stage II {lengths.attack}, Stage III "
+                        f"{lengths.finetune}): drop --iterations, or drop --pass to set the lengths yourself")
     length = ["--iterations", str(getattr(lengths, stage))] if lengths and stage != "locomotion" else []
     flags = ["--reward-weights", rewards, *length, *flags]
     if stage == "locomotion":
@@ -308,18 +311,35 @@ def stage_args(table: str, name: str, stage: Literal["locomotion", "attack", "fi
     adv_dir = adversary_dir(root, r.adversary, seed)
     if stage == "attack":
         return ["--task", "attack", "--log-dir", str(adv_dir), *victim, *adversary, "--no-plateau-stop", *flags]
-    if _has(flags, "--adversary"):
-        given = []
-    elif adversary_ready(root, r.adversary, seed, pass_):
-        given = ["--adversary", _checkpoint(adv_dir)]
-    else:
-        at = f"--pass {pass_} " if pass_ else ""
-        short = f" at {lengths.attack} iterations ({ledger.reach(adv_dir)} so far)" if ledger.finished(adv_dir) else ""
-        raise UserError(f"{table} row '{name}' needs the adversary '{r.adversary}', which is not finished{short} "
-                        f"under {adv_dir}: run `python scripts/paper.py {table} {name} {at}--stage attack` until it "
-                        "finishes, or pass --adversary")
+    given = [] if _has(flags, "--adversary") else ["--adversary", _finetune_adversary(table, name, root, seed, pass_)]
     return ["--task", "finetune", "--log-dir", str(finetune_dir(root, name, seed, pass_)), *victim, *given,
             *adversary, *r.finetune, *flags]
+
+
+def _finetune_adversary(table: str, name: str, root: Path, seed: int, pass_: int | None) -> str:
+    """The adversary checkpoint a row's finetune trains against: the one its folder's run recorded, since a finetune
+    faces one adversary from start to end while the adversary's folder trains on in a later pass; else the
+    adversary's, finished at the pass's length and, for a fresh finetune of a pass, short of the next pass's."""
+    r, lengths, at = row(table, name), checked_pass(pass_), f" --pass {pass_}" if pass_ else ""
+    log_dir, adv_dir = finetune_dir(root, name, seed, pass_), adversary_dir(root, r.adversary, seed)
+    if recorded := ledger.recorded_flag(log_dir, "--adversary"):
+        if not ledger.finished(log_dir) and not Path(recorded).is_file():
+            raise UserError(f"{log_dir} trains against {recorded}, which the tree no longer holds (its adversary "
+                            f"trained on since): bring it back from git history (`git log -- {recorded}` names its "
+                            f"commit), or delete {log_dir} to start this finetune afresh")
+        return recorded
+    if not adversary_ready(root, r.adversary, seed, pass_):
+        short = (f" at {lengths.attack} iterations ({ledger.reach(adv_dir)} so far)" if ledger.finished(adv_dir)
+                 else "")
+        raise UserError(f"{table} row '{name}' needs the adversary '{r.adversary}', which is not finished{short} "
+                        f"under {adv_dir}: run `python scripts/paper.py {table} {name}{at} --stage attack --root "
+                        f"{root}` until it finishes, or pass --adversary")
+    later = PASSES.get(pass_ + 1) if pass_ else None
+    if later and ledger.reach(adv_dir) >= later.attack:
+        raise UserError(f"the adversary '{r.adversary}' has trained {ledger.reach(adv_dir)} iterations, pass "
+                        f"{pass_ + 1}'s length: pass {pass_}'s finetunes faced it at {lengths.attack}. Train this one "
+                        f"with --pass {pass_ + 1}, or pass --adversary")
+    return _checkpoint(adv_dir)
 
 
 def stage_reads(table: str, name: str, stage: Literal["locomotion", "attack", "finetune"], root: str | Path,
@@ -336,27 +356,30 @@ def stage_reads(table: str, name: str, stage: Literal["locomotion", "attack", "f
     return [*victim, *adversary, finetune_dir(root, name, seed, pass_)]
 
 
-def needs(table: str, name: str, root: str | Path, seed: int = VICTIM_SEED) -> list[Path]:
-    """The stage folders whose checkpoints a row's stages train on, in every pass: its own Stage I, or the victim, its
-    adversary and its finetunes."""
+def needs(table: str, name: str, root: str | Path, seed: int = VICTIM_SEED, pass_: int | None = None) -> list[Path]:
+    """The stage folders whose checkpoints a row's stages train on, in the pass (None: in every pass): its own
+    Stage I, or the victim, its adversary and its finetunes."""
     r = row(table, name)
     stages = ["locomotion"] if r.adversary is None else ["attack"] + (["finetune"] if r.finetune is not None else [])
-    return list(dict.fromkeys(d for s in stages for p in PASSES for d in stage_reads(table, name, s, root, seed,
+    checked_pass(pass_)
+    passes = list(PASSES) if pass_ is None else [pass_]
+    return list(dict.fromkeys(d for s in stages for p in passes for d in stage_reads(table, name, s, root, seed,
                                                                                     pass_=p)))
 
 
 def keep_dirs(root: str | Path, keep: Sequence[str]) -> list[Path]:
     """The folders under root that `paper.py park --keep` keeps: each row given as table:row[:seed][@pass] (what its
-    stages train on in every pass, `needs`: gpu_session.sh's ROWS as they are), or each folder relative to root (every
-    run under it: `finetune` keeps all the finetunes)."""
+    stages train on in the pass, else in every pass, `needs`: gpu_session.sh's ROWS as they are), or each folder
+    relative to root (every run under it: `finetune` keeps all the finetunes)."""
     dirs = []
     for k in keep:
         if ":" in k:
-            table, name, *rest = k.partition("@")[0].split(":")
-            if len(rest) > 1 or (rest and not rest[0].isdigit()):
-                raise UserError(f"--keep {k} is neither table:row[:seed] nor a folder: write it like table5:ours:1 "
-                                "or finetune/ours")
-            dirs += needs(table, name, root, int(rest[0]) if rest else VICTIM_SEED)
+            spec, _, pass_ = k.partition("@")
+            table, name, *rest = spec.split(":")
+            if len(rest) > 1 or (rest and not rest[0].isdigit()) or (pass_ and not pass_.isdigit()):
+                raise UserError(f"--keep {k} is neither table:row[:seed][@pass] nor a folder: write it like "
+                                "table5:ours:1, table4:full:1@2 or finetune/ours")
+            dirs += needs(table, name, root, int(rest[0]) if rest else VICTIM_SEED, int(pass_) if pass_ else None)
         elif not (Path(root) / k).is_dir():
             raise UserError(f"--keep {k} is no folder under {root}: give a stage folder like stage1/seed1 or "
                             "adversary/full, or a row like table5:ours:1")

@@ -270,6 +270,14 @@ def read_progress(log_dir: Path) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
+def recorded_flag(log_dir: Path, flag: str) -> str | None:
+    """The value of `flag` in the arguments a stage's chunks ran with (the last one, as tyro reads it); None where the
+    folder holds no run or its run had no such flag."""
+    args = (read_progress(log_dir) or {}).get("args", [])
+    values = [v for f, v in zip(args, args[1:]) if f == flag]
+    return values[-1] if values else None
+
+
 def finished(log_dir: Path) -> bool:
     """A stage is done when its last chunk ran to its end or stopped on its own rule (a plateau), not
     on --time-limit-min or a kill."""
