@@ -35,7 +35,7 @@
 #            their env steps over the span from the first start to the last end of training, so a process that
 #            trains alone for a while lowers it) against bench's single process; writes the Stage I rows worth
 #            running side by side to /tmp/gpu/stage1_rows
-#   paper    rows of scripts/paper.py (ROWS="table5:baseline:1 table4:full:2", table:row:seed[:root][@pass], @2: the
+#   paper    rows of scripts/paper.py (ROWS="table5:baseline:1 table4:full:2@1", table:row:seed[:root][@pass], @2: the
 #            row's pass 2, `paper.py --pass`, so that one call mixes passes; default:
 #            sbs's choice, else table5:baseline:1), ROWS_AT_ONCE (default 2) side by side and the next as one ends,
 #            each for PAPER_MIN minutes (at most what the deadline leaves), in the committed campaign root
@@ -66,11 +66,11 @@ done
 [ -z "${PAPER_MIN:-}" ] || [[ $PAPER_MIN =~ ^[0-9]*\.?[0-9]+$ && $PAPER_MIN =~ [1-9] ]] || bad "PAPER_MIN=$PAPER_MIN is not a number of minutes above 0: set it like PAPER_MIN=8, or unset it for the call's deadline"
 for r in ${ROWS:-}; do
   [[ $r =~ ^(table[45]|memory|share):[a-z0-9_]+:[1-9][0-9]*(:results/campaign[A-Za-z0-9_-]*)?(@[1-9][0-9]*)?$ ]] \
-    || bad "ROWS entry '$r' is not table:row:seed[:root][@pass]: write it like table5:baseline:1, table4:full:2:results/campaign-tuned or table4:full:1@2"
+    || bad "ROWS entry '$r' is not table:row:seed[:root][@pass]: write it like table5:baseline:1, table4:full:2:results/campaign-tuned@1 or table4:full:1@2"
   if [[ " ${PAPER_FLAGS:-} " =~ " --iterations"[=\ ] ]]; then
     [[ $r != *@* ]] || bad "ROWS entry '$r' names a pass and PAPER_FLAGS an --iterations, which paper.py refuses beside a pass: drop one"
-  else  # the tasks' default lengths would become the run's target, past the pass it is in
-    [[ $r == *@* ]] || bad "ROWS entry '$r' names no pass and PAPER_FLAGS no --iterations: write it $r@1 or $r@2, or give PAPER_FLAGS an --iterations"
+  else  # the tasks' default lengths would become the run's target, past the pass it is in (Stage I has one length)
+    [[ $r == *@* || $r == table5:baseline:* ]] || bad "ROWS entry '$r' names no pass and PAPER_FLAGS no --iterations: write it $r@1 or $r@2, or give PAPER_FLAGS an --iterations"
   fi
 done
 [ -z "${EVAL_PASS:-}" ] || [[ $EVAL_PASS =~ ^[1-9][0-9]*$ ]] || bad "EVAL_PASS=$EVAL_PASS is no pass number: set it like EVAL_PASS=2, or unset it for pass 1's folders"

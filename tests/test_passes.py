@@ -55,6 +55,18 @@ def test_a_pass_gives_each_stage_its_length_and_each_finetune_its_folder(tmp_pat
         "finetune/no_stochastic/seed1", "finetune/ours/seed1"]  # the adversary is long enough for pass 1
     _finished(experiments.adversary_dir(tmp_path, "force_full"), 1500)
     assert experiments.still_to_run(tmp_path, pass_=2)["table4"][0] == "adversary/force_full/seed1"
+    # a finetune in progress keeps its adversary, parked or not: the row restores a parked one before it trains
+    _finished(experiments.adversary_dir(tmp_path, "full", seed=2), 3000)
+    pass2 = experiments.finetune_dir(tmp_path, "ours", seed=2, pass_=2)
+    faced = experiments.adversary_dir(tmp_path, "full", seed=2) / "model_2999.pt"
+    pass2.mkdir(parents=True)
+    (pass2 / "progress.json").write_text(json.dumps({"args": ["--adversary", str(faced)], "target": 4000, "first": 2000,
+                                                     "done": 500, "finished": False, "chunks": []}))
+    with pytest.raises(UserError, match=f"{pass2} trains against {faced}, which the tree no longer holds"):
+        experiments.stage_args("table5", "ours", "finetune", tmp_path, ("--seed", "2"), pass_=2)
+    (tmp_path / "parked.json").write_text(json.dumps({"adversary/full/seed2/model_2999.pt": {"blob": "0" * 40}}))
+    assert _value(experiments.stage_args("table5", "ours", "finetune", tmp_path, ("--seed", "2"), pass_=2),
+                  "--adversary") == str(faced)
     with pytest.raises(UserError, match="--pass 3 is no pass: choose one of 1, 2, or leave it out"):
         experiments.stage_args("table5", "ours", "attack", tmp_path, (), pass_=3)
     kept = experiments.needs("table5", "ours", tmp_path)  # park keeps every pass's finetune of a row it runs

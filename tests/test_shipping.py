@@ -115,7 +115,8 @@ def test_ship_copies_the_three_and_records_their_training_and_evaluation(campaig
     assert notes["adversary"]["evaluation"] is None and notes["victim"]["victim_verdict"]["fall_rate"] == 0.066
 
 
-def test_ship_says_what_is_not_ready_and_writes_nothing(campaign: Path, tmp_path: Path) -> None:
+def test_ship_says_what_is_not_ready_and_writes_nothing(campaign: Path, tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
     dest = tmp_path / "policies"
     stale = _report(campaign, tmp_path, baseline=campaign / RUNS["adversary"][0] / "model_1499.pt")
     with pytest.raises(UserError, match="evaluated another baseline or adversary than .*camp/stage1/seed1/model_1999"):
@@ -127,6 +128,12 @@ def test_ship_says_what_is_not_ready_and_writes_nothing(campaign: Path, tmp_path
     with pytest.raises(UserError, match=r"finetune/ours/seed1 trained against .*model_749.pt, not the adversary that "
                                         r"ships \(.*model_1499.pt\): ship the pass whose finetune faced it"):
         shipping.ship(campaign, dest=dest)
+    adversary = campaign / RUNS["adversary"][0] / "model_1499.pt"
+    _faced(campaign, Path(os.path.relpath(adversary, ROOT)))  # as train.py records it, run from the repository
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    assert shipping.shipped_runs(campaign)["finetuned"] == campaign / RUNS["finetuned"][0]  # from any folder
+    _faced(campaign, adversary)
     with pytest.raises(UserError, match="--report nope.json is no file"):
         shipping.ship(campaign, "nope.json", dest=dest)
     checkpoint = campaign / RUNS["finetuned"][0] / "model_3499.pt"

@@ -323,7 +323,7 @@ def _finetune_adversary(table: str, name: str, root: Path, seed: int, pass_: int
     r, lengths, at = row(table, name), checked_pass(pass_), f" --pass {pass_}" if pass_ else ""
     log_dir, adv_dir = finetune_dir(root, name, seed, pass_), adversary_dir(root, r.adversary, seed)
     if recorded := ledger.recorded_flag(log_dir, "--adversary"):
-        if not ledger.finished(log_dir) and not Path(recorded).is_file():
+        if not ledger.finished(log_dir) and not Path(recorded).is_file() and not _parked_here(root, Path(recorded)):
             raise UserError(f"{log_dir} trains against {recorded}, which the tree no longer holds (its adversary "
                             f"trained on since): bring it back from git history (`git log -- {recorded}` names its "
                             f"commit), or delete {log_dir} to start this finetune afresh")
@@ -340,6 +340,16 @@ def _finetune_adversary(table: str, name: str, root: Path, seed: int, pass_: int
                         f"{pass_ + 1}'s length: pass {pass_}'s finetunes faced it at {lengths.attack}. Train this one "
                         f"with --pass {pass_ + 1}, or pass --adversary")
     return _checkpoint(adv_dir)
+
+
+def _parked_here(root: Path, checkpoint: Path) -> bool:
+    """Whether a checkpoint under root is parked (out of the tree, in git history): the row restores it before it
+    trains."""
+    folder = checkpoint.parent.resolve()
+    if not folder.is_relative_to(Path(root).resolve()):
+        return False
+    parked = parking.parked_in(root, folder)
+    return parked is not None and Path(parked[0]).name == checkpoint.name
 
 
 def stage_reads(table: str, name: str, stage: Literal["locomotion", "attack", "finetune"], root: str | Path,

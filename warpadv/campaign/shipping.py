@@ -50,6 +50,8 @@ def shipped_runs(root: Path, seed: int = VICTIM_SEED, pass_: int | None = None) 
             raise UserError(f"{run} is not a finished run (the {role} that ships): train it to its end with "
                             f"`python scripts/paper.py table5 ours{at} --root {root} ...` first")
     faced, ships = ledger.recorded_flag(runs["finetuned"], "--adversary"), ledger.newest_checkpoint(runs["adversary"])
+    if faced and not Path(faced).is_file():  # recorded as train.py was given it: from the repository's root
+        faced = str(POLICY_DIR.parents[1] / faced)
     if faced and not (Path(faced).is_file() and os.path.samefile(faced, ships)):
         raise UserError(f"{runs['finetuned']} trained against {faced}, not the adversary that ships ({ships}): ship "
                         "the pass whose finetune faced it (--pass P)")
