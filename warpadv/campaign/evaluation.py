@@ -27,9 +27,8 @@ def table5_policies(root: str | Path, seed: int = VICTIM_SEED, pass_: int | None
     {"row": "adversary", ...} last, where it exists. A parked one's "parked" is the commit that holds it (None where
     it is in the tree)."""
     runs = {(e["run"], e["seed"]): e for e in ledger.ledger(root)}
-    folder = {name: "stage1" if r.adversary is None else
-              str(finetune_dir(Path(), name, seed, pass_).parent) for name, r in report_rows().items()}
-    wanted = [(name, r.label, folder[name]) for name, r in report_rows().items()]
+    wanted = [(name, r.label, "stage1" if r.adversary is None else str(finetune_dir(Path(), name, seed, pass_).parent))
+              for name, r in report_rows().items()]
     wanted.append(("adversary", "Ours' adversary", f"adversary/{TABLES['table5']['ours'].adversary}"))
     return [{"row": name, "label": label, "checkpoint": Path(root) / e["checkpoint"], "finished": e["finished"],
              "done": e["done"], "parked": e["parked"]}

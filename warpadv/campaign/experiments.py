@@ -335,8 +335,8 @@ def _finetune_adversary(table: str, name: str, root: Path, seed: int, pass_: int
                         f"under {adv_dir}: run `python scripts/paper.py {table} {name}{at} --stage attack --root "
                         f"{root}` until it finishes, or pass --adversary")
     later = PASSES.get(pass_ + 1) if pass_ else None
-    if later and ledger.reach(adv_dir) >= later.attack:
-        raise UserError(f"the adversary '{r.adversary}' has trained {ledger.reach(adv_dir)} iterations, pass "
+    if later and (reach := ledger.reach(adv_dir)) >= later.attack:
+        raise UserError(f"the adversary '{r.adversary}' has trained {reach} iterations, pass "
                         f"{pass_ + 1}'s length: pass {pass_}'s finetunes faced it at {lengths.attack}. Train this one "
                         f"with --pass {pass_ + 1}, or pass --adversary")
     return _checkpoint(adv_dir)
