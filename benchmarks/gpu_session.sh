@@ -14,8 +14,9 @@
 #   2.. the next parts;  the last part + install-kit.sh (+ .warpcache.tgz), then `checks cache pack` on a GPU kind
 #      not benched yet (else `cudatest paper cache pack`);  `sbs pack` where side by side is still open;
 #   Where `paper.py park --carry` took the runs in progress out of the tree too, the kit calls carry the smaller tree
-#      and the first training call carries ROOT/.parked as well (a warm machine keeps it): each row writes its
-#      checkpoints back from there before it trains.
+#      and the first training call carries ROOT/.parked as well (a warm machine keeps it), or, where the two pass a
+#      call, the copies that park prints for each call: each row writes its checkpoints back from there before it
+#      trains.
 #   7 and on. `paper pack` (a machine's first one stops at FIRST_PAPER_S=270 s, since a machine taken back mid-call
 #      returns nothing); each call resumes the last one's chunks. Between calls, `python scripts/paper.py unpack
 #      FILES_DIR` in the repo root takes what came back (the stage folders that trained further, the console logs,

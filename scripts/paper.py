@@ -36,7 +36,9 @@ park and unpark stage their changes for the commit that follows: a parked checkp
 recorded in ROOT/parked.json, and a row that needs it unparks it first. --keep takes rows (table5:ours:1:
 what its stages train on) and folders under the root (finetune: every finetune). park --carry parks the kept runs in
 progress too and copies them into ROOT/.parked (git-ignored): the kit calls carry the smaller tree, the training calls
-name ROOT/.parked in their carry, and a device without git's history restores them from there.
+name ROOT/.parked in their carry, and a device without git's history restores them from there; where the tree and
+ROOT/.parked pass what one call carries, park prints which call carries which copy (the kit's last call first), and
+the rows each call can run, in the order of --keep.
 kernel-cache trains every row for one iteration on the CPU (but one that loads an earlier row's modules: the share
 rows, as their table5 rows) and compiles each Warp module it loads for the H100's sm_90 too: carry the tgz with the
 last kit part, and a fresh device machine loads what it would compile.
@@ -46,6 +48,7 @@ Table IV's count per step.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -131,10 +134,31 @@ def park(keep: tuple[str, ...] = (), root: str = "logs/paper", carry: bool = Fal
         print(f"{carried}: {mib:.1f} MiB that the training calls carry (carry [\"{carried}\", ...]); the kit calls "
               "need not")
         if (whole := mib + parking.travelling_mib(root)) > parking.CALL_CARRY_MIB:
-            print(f"warning: the tree and {carried} make {whole:.1f} MiB, more than the {parking.CALL_CARRY_MIB} MiB "
-                  f"a call carries: carry its copies over several calls ({carried}/<blob>, {parking.PARKED} names "
-                  "each run's blob), each before the rows that need it start, or --keep fewer rows")
+            _carry_plan(root_dir, keep, whole)
     _travel_line(root)
+
+
+def _carry_plan(root: Path, keep: tuple[str, ...], whole: float) -> None:
+    """Where the tree and all of ROOT/.parked pass what one call carries: which call carries which copy, in the
+    order of the --keep rows, and the rows that each call can run."""
+    runs = [(root / e["run"] / f"seed{e['seed']}").resolve() for e in ledger.ledger(root)]
+    rows = []
+    for k in keep:
+        dirs = [d.resolve() for d in experiments.keep_dirs(root, [k])]
+        found = [f for run in runs if parking.kept(run, dirs) and (f := parking.parked_in(root, run))]
+        rows.append((k, [(str(root / parking.CARRIED / r["blob"]), r["bytes"] / 2**20) for _, r in found]))
+    kit, free = parking.kit_last_call(root), parking.CALL_CARRY_MIB - parking.travelling_mib(root)
+    first = (free - sum(f.stat().st_size for f in kit) / 2**20, parking.CALL_CARRY_PATHS - len(kit))
+    calls = parking.carry_calls(rows, first, (free, parking.CALL_CARRY_PATHS))
+    print(f"the tree and {root / parking.CARRIED} make {whole:.1f} MiB, more than the {parking.CALL_CARRY_MIB} MiB a "
+          "call carries: carry the copies one by one over these calls (a warm machine keeps what came before)")
+    top, ready = parking.checkout_top(root), []
+    for i, (copies, rows_ready) in enumerate(calls):
+        ready += rows_ready
+        beside = f", the kit's last, beside {' '.join(str(f.relative_to(top)) for f in kit)}" if i == 0 and kit else ""
+        print(f"  call {i + 1}{beside}: carry {json.dumps(copies)}; rows it can run: {' '.join(ready) or 'none'}")
+    if not kit:
+        print("  (no kit in .devkit: make it, then park again, so that its last call carries copies beside it)")
 
 
 def unpark(keep: tuple[str, ...] = (), root: str = "logs/paper") -> None:

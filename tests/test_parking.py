@@ -3,6 +3,7 @@ back from git history when a row needs them."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
 import subprocess
@@ -275,3 +276,53 @@ def test_a_run_with_several_checkpoints_keeps_the_record_of_its_newest(campaign:
         "adversary/no_rnd/seed1/model_10.pt"]
     assert [p for p in parking.read_parked(campaign) if p.startswith("adversary/no_rnd")] == [
         "adversary/no_rnd/seed1/model_10.pt"]
+
+
+def test_carry_calls_spread_the_copies_in_the_rows_order_and_refuse_one_no_call_holds() -> None:
+    rows = [("a", [("x", 5.0), ("y", 5.0)]), ("b", [("y", 5.0)]), ("c", [("z", 9.0)]), ("d", [])]
+    # x and y fill the first call; b shares y, so it runs there too; z opens the second, where d needs nothing more
+    assert parking.carry_calls(rows, first=(10.0, 4), later=(12.0, 8)) == [(["x", "y"], ["a", "b"]),
+                                                                          (["z"], ["c", "d"])]
+    assert parking.carry_calls(rows, first=(100.0, 1), later=(14.0, 2)) == [(["x"], []), (["y", "z"], ["a", "b", "c",
+                                                                                                       "d"])]
+    assert parking.carry_calls(rows, first=(0.0, 4), later=(20.0, 8)) == [([], []), (["x", "y", "z"],
+                                                                                     ["a", "b", "c", "d"])]
+    with pytest.raises(UserError, match=r"^w \(13.0 MiB\) fits in no call beside the tree \(12.0 MiB free\)"):
+        parking.carry_calls([("e", [("w", 13.0)])], first=(5.0, 4), later=(12.0, 8))
+    assert parking.carry_calls([("e", [("w", 13.0)])], first=(20.0, 4), later=(12.0, 8)) == [(["w"], ["e"])]
+
+
+def test_park_carry_plans_the_calls_where_the_tree_and_the_copies_pass_a_call(
+        campaign: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    (Path.cwd() / ".gitignore").write_text(".devkit/\n.parked/\n")
+    experiments.park(campaign, ["table5:no_rnd:1"])  # Shi's finished adversary leaves the tree
+    _git(Path.cwd(), "add", "-A")
+    _git(Path.cwd(), "commit", "-qm", "shi parked")
+    paper = _load_paper()
+    keep = ("table5:no_rnd:1", "table5:shi:1")
+    paper.park(keep, root="camp", carry=True)
+    records = parking.read_parked(campaign)
+    no_rnd, shi = (records[f"adversary/{r}/seed1/model_{i}.pt"] for r, i in (("no_rnd", 1), ("shi", 3)))
+    copy = max(no_rnd["bytes"], shi["bytes"])
+    kit = Path(".devkit")
+    kit.mkdir()
+    for name, size in (("kit.tar.part00", 4 * copy), ("kit.tar.part01", copy), ("install-kit.sh", 10)):
+        (kit / name).write_bytes(b"k" * size)
+    # room for one copy beside the tree alone, and none beside the kit's last part
+    monkeypatch.setattr(parking, "CALL_CARRY_MIB", parking.travelling_mib(Path.cwd()) + 1.5 * copy / 2**20)
+    capsys.readouterr()
+    paper.park(keep, root="camp", carry=True)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[2:5] == ["  call 1, the kit's last, beside .devkit/kit.tar.part01 .devkit/install-kit.sh: carry []; "
+                          "rows it can run: none",
+                          f'  call 2: carry ["camp/.parked/{no_rnd["blob"]}"]; rows it can run: table5:no_rnd:1',
+                          f'  call 3: carry ["camp/.parked/{shi["blob"]}"]; rows it can run: table5:no_rnd:1 '
+                          'table5:shi:1']
+    assert "more than the" in lines[1] and len(lines) == 6
+
+
+def _load_paper():
+    spec = importlib.util.spec_from_file_location("paper", ROOT / "scripts" / "paper.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -21,7 +21,7 @@ import json
 import os
 import subprocess
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -34,6 +34,10 @@ CARRIED = ".parked"
 CALL_CARRY_MIB = 63
 """What one device call may carry, tree and kit part together, with 1 MiB of the 64 to spare (calls of 63.7 MiB
 went through on 2026-12-24, FINDINGS 36)."""
+CALL_CARRY_PATHS = 8
+"""The git-ignored paths one device call may carry beside its tree."""
+KIT_LAST_CALL = (".devkit/install-kit.sh", ".devkit/kit.sha256", ".warpcache.tgz")
+"""What the kit's last call carries beside its last part (`benchmarks/gpu_session.sh`), relative to the checkout."""
 
 
 def _git(root: Path, *args: str, text: bool = True) -> str | bytes:
@@ -229,10 +233,47 @@ def _restore(root: Path, runs: list[Path]) -> list[str]:
     return unpark(root, [root / Path(p).parent for p, _ in missing])
 
 
+def kit_last_call(repo: str | Path) -> list[Path]:
+    """What the kit's last call carries beside the tree, where the kit is made (`make-kit.sh` writes .devkit): its
+    last part and those of KIT_LAST_CALL that are here."""
+    top = checkout_top(repo)
+    parts = sorted(top.glob(".devkit/kit.tar.part*"))
+    return [parts[-1], *(f for f in map(top.joinpath, KIT_LAST_CALL) if f.is_file())] if parts else []
+
+
+def carry_calls(rows: Sequence[tuple[str, Sequence[tuple[str, float]]]], first: tuple[float, int],
+                later: tuple[float, int]) -> list[tuple[list[str], list[str]]]:
+    """Spread the carried copies over device calls in the order of the rows that need them, each row given as its
+    name and its copies' (path, MiB): the first call has `first` (MiB, carry paths) free beside the tree, each later
+    one `later`. Returns each call's copies and the rows whose last copy comes in it (a warm machine keeps what
+    earlier calls carried, so a row can start from that call on)."""
+    calls: list[tuple[list[str], list[str]]] = [([], [])]
+    mib, paths = first
+    sent: set[str] = set()
+    for name, copies in rows:
+        for path, size in copies:
+            if path in sent:  # rows that share a run share its copy
+                continue
+            if size > mib or paths < 1:
+                if size > later[0]:
+                    raise UserError(f"{path} ({size:.1f} MiB) fits in no call beside the tree ({later[0]:.1f} MiB "
+                                    "free): park it (--keep fewer rows) and train its row on a later machine")
+                calls.append(([], []))
+                mib, paths = later
+            calls[-1][0].append(path)
+            mib, paths, sent = mib - size, paths - 1, sent | {path}
+        calls[-1][1].append(name)
+    return calls
+
+
+def checkout_top(repo: str | Path) -> Path:
+    return Path(_git(Path(repo), "rev-parse", "--show-toplevel"))
+
+
 def travelling_mib(repo: str | Path) -> float:
     """What every device call carries of this checkout: its tracked files and the untracked ones git does not
     ignore, in MiB."""
-    top = Path(_git(Path(repo), "rev-parse", "--show-toplevel"))
+    top = checkout_top(repo)
     listed = _git(top, "ls-files", "-z", "--cached", "--others", "--exclude-standard", text=False)
     files = {top / f.decode() for f in listed.split(b"\0") if f}
     return sum(f.lstat().st_size for f in files if f.is_file() or f.is_symlink()) / 2**20  # a link travels as one
