@@ -8,7 +8,7 @@
                                       [--reward-weights paper|tuned] [task flags...]
     python scripts/paper.py fig2 [LOGDIR...] [--root DIR] [--table table4|memory] [--metric TAG] [--out fig2.png]
     python scripts/paper.py status [--root DIR] [--pass P]   # the campaign's ledger: every run, and ROOT/ledger.json
-    python scripts/paper.py results [--root DIR]     # Table IV from the adversaries' curves, mean ± std over seeds
+    python scripts/paper.py results [--root DIR] [--table table4|memory] [--pass P]   # Table IV from the curves
     python scripts/paper.py tidy [--root DIR]        # curves.csv and the newest checkpoint only, after a killed chunk
     python scripts/paper.py victim --report RESULTS_JSON [--root DIR]   # judge Stage I as the campaign's victim
     python scripts/paper.py park --keep ROW|FOLDER... [--root DIR] [--carry]   # checkpoints out of the carried tree
@@ -97,12 +97,14 @@ def _campaign_root(root: str) -> Path:
     return Path(root)
 
 
-def results(root: str = "logs/paper", table: str = "table4") -> None:
-    """Print Table IV (or the memory rows) from the adversaries' curves under --root."""
+def results(root: str = "logs/paper", table: str = "table4", pass_: PassOption = None) -> None:
+    """Print Table IV (or the memory rows) from the adversaries' curves under --root: of the finished runs, or at
+    --pass P's Stage II length, of every run that has trained so far (a later pass's runs too)."""
     _campaign_root(root)
     if table not in ("table4", "memory"):
         raise UserError(f"results --table must be table4 or memory, got '{table}'")
-    print(curves.table4(root, table))
+    lengths = experiments.checked_pass(pass_)
+    print(curves.table4(root, table, lengths.attack if lengths else None))
 
 
 def tidy(root: str = "logs/paper") -> None:

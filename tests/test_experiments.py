@@ -3,6 +3,7 @@ through warpadv/experiments.py (what scripts/paper.py runs), sharing one Stage I
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import shutil
@@ -237,6 +238,25 @@ def test_a_killed_call_is_counted_by_its_checkpoints(tmp_path: Path, monkeypatch
     assert ledger.read_curves(log_dir, "count_per_step")[0] == list(range(8))  # every chunk's curve, merged
 
 
+def test_table4_at_a_pass_length_counts_each_run_that_trained_that_far_over_its_iterations_before_it(
+        root: Path, table4: dict, tmp_path: Path) -> None:
+    """`paper.py results --pass P`: a run that a later pass extends keeps its value at the earlier pass's length."""
+    copy = shutil.copytree(root, tmp_path / "paper")
+    shutil.copytree(experiments.adversary_dir(copy, "force_full", 1), experiments.adversary_dir(copy, "force_full", 2))
+    for seed, counts in ((1, (4.0, 8.0)), (2, (2.0, 6.0))):
+        path = experiments.adversary_dir(copy, "force_full", seed) / "curves.csv"
+        rows = list(csv.DictReader(path.open()))
+        assert [int(r["iteration"]) for r in rows] == [0, 1]
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows({**r, "count_per_step": c} for r, c in zip(rows, counts))
+    assert "| 5.000 ± 1.414 (2 seeds) | 2 | 2 | 0 |" in curves.table4(copy).splitlines()[2]
+    at_one = curves.table4(copy, length=1).splitlines()
+    assert at_one[0].endswith("| short of 1 |") and at_one[2].endswith("| 3.000 ± 1.414 (2 seeds) | 2 | 1 | 0 |")
+    assert curves.table4(copy, length=3).splitlines()[2] == "| Ours w/ total Privileged Info. | – | – | – | 2 |"
+
+
 def test_a_resumed_chunks_first_iterations_stay_out_of_the_statistics_and_curves(tmp_path: Path) -> None:
     """A resumed chunk starts every env afresh (no robot falls at first, then many together): its first
     RESUME_WARMUP iterations stay out of the ledger's tail means and Fig. 2's curves; the run's first chunk stays."""
@@ -250,6 +270,7 @@ def test_a_resumed_chunks_first_iterations_stay_out_of_the_statistics_and_curves
     assert ledger.settled_curves(tmp_path, "count_per_step") == (settled, [values[i] for i in settled])
     assert curves.read_curve(tmp_path, curves.FIG2_METRIC)[0] == settled
     assert ledger.tail_mean(tmp_path, "count_per_step") == pytest.approx((3 * 5.0 + 27 * 1.0) / 30)
+    assert ledger.tail_mean(tmp_path, "count_per_step", length=15) == pytest.approx((3 * 5.0 + 12 * 1.0) / 15)
     # a finetune's first chunk starts after its victim's iterations (first 2000): only its resumed chunk settles
     (tmp_path / "progress.json").write_text(json.dumps({"first": 10, "chunks": [{"start_iteration": 10},
                                                                                {"start_iteration": 30}]}))

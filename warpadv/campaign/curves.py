@@ -88,18 +88,21 @@ def mean_std(values: list[float]) -> str:
     return f"{statistics.mean(values):.3f}{std} ({len(values)} seed{'s' if len(values) > 1 else ''})"
 
 
-def table4(root: str | Path, table: str = "table4") -> str:
+def table4(root: str | Path, table: str = "table4", length: int | None = None) -> str:
     """Table IV from the adversaries' curves: the count per step over each finished run's last
     ledger.TABLE4_TAIL iterations, mean ± std over seeds, with the env count and iterations it was taken at
-    (the count grows with the env count); runs still training are counted apart."""
+    (the count grows with the env count); runs still training are counted apart. With `length` (a pass's Stage II
+    iterations), each run that has trained that far counts, over its last TABLE4_TAIL iterations before it."""
     entries = ledger.ledger(root)
-    lines = ["| Method | Episode termination metric (count per step) | envs | iterations | still training |",
+    apart = "still training" if length is None else f"short of {length}"
+    lines = [f"| Method | Episode termination metric (count per step) | envs | iterations | {apart} |",
              "|---|---|---|---|---|"]
     for r in TABLES[table].values():
         runs = [e for e in entries if e["run"] == f"adversary/{r.adversary}"]
-        done = [e for e in runs if e["finished"]]
-        values = [e["count_per_step"] for e in done if e["count_per_step"] is not None]
-        envs, its = {e["num_envs"] for e in done}, {e["done"] for e in done}
+        done = [e for e in runs if (e["finished"] if length is None else e["done"] >= length)]
+        values = [v for e in done if (v := e["count_per_step"] if length is None else ledger.tail_mean(
+            Path(root) / e["run"] / f"seed{e['seed']}", "count_per_step", length)) is not None]
+        envs, its = {e["num_envs"] for e in done}, {e["done"] if length is None else length for e in done}
         lines.append(f"| {r.label} | {mean_std(values)} | {', '.join(map(str, sorted(envs))) or '–'} | "
                      f"{', '.join(map(str, sorted(its))) or '–'} | {len(runs) - len(done)} |")
     return "\n".join(lines)

@@ -131,9 +131,12 @@ def reach(log_dir: Path) -> int:
     return max(progress["done"], parking.checkpoint_iteration(newest) + 1 - progress["first"] if newest else 0)
 
 
-def tail_mean(log_dir: Path, column: str) -> float | None:
-    values = settled_curves(log_dir, column)[1][-TABLE4_TAIL:]
-    return statistics.mean(values) if values else None
+def tail_mean(log_dir: Path, column: str, length: int | None = None) -> float | None:
+    """The mean of the last TABLE4_TAIL settled values, of the run's first `length` iterations where given (a pass
+    that a longer run has gone beyond)."""
+    first = (read_progress(log_dir) or {}).get("first", 0)
+    values = [v for i, v in zip(*settled_curves(log_dir, column)) if length is None or i < first + length]
+    return statistics.mean(values[-TABLE4_TAIL:]) if values else None
 
 
 def read_campaign(root: str | Path) -> dict:
