@@ -133,10 +133,12 @@ def park(keep: tuple[str, ...] = (), root: str = "logs/paper", carry: bool = Fal
     carried = root_dir / parking.CARRIED
     if carry and carried.is_dir():
         mib = sum(f.stat().st_size for f in carried.iterdir()) / 2**20
-        print(f"{carried}: {mib:.1f} MiB that the training calls carry (carry [\"{carried}\", ...]); the kit calls "
-              "need not")
         if (whole := mib + parking.travelling_mib(root)) > parking.CALL_CARRY_MIB:
+            print(f"{carried}: {mib:.1f} MiB that the training calls carry; the kit calls need not")
             _carry_plan(root_dir, keep, whole)
+        else:
+            print(f"{carried}: {mib:.1f} MiB that the training calls carry (carry [\"{carried}\", ...]); the kit "
+                  "calls need not")
     _travel_line(root)
 
 

@@ -318,6 +318,7 @@ def test_park_carry_plans_the_calls_where_the_tree_and_the_copies_pass_a_call(
                           f'  call 2: carry ["camp/.parked/{no_rnd["blob"]}"]; rows it can run: table5:no_rnd:1',
                           f'  call 3: carry ["camp/.parked/{shi["blob"]}"]; rows it can run: table5:no_rnd:1 '
                           'table5:shi:1']
+    assert lines[0] == "camp/.parked: 0.0 MiB that the training calls carry; the kit calls need not"
     assert "more than the" in lines[1] and len(lines) == 6
 
 
