@@ -17,6 +17,8 @@
     python scripts/paper.py evaluate --out DIR [--root DIR] [--rows ROW...] [--device cpu] [--unfinished] [--no-resume]
                                      [--pass P] [--budget.*]
                                      # Table V's report at 240 agents, resumed where --out holds results
+    python scripts/paper.py adversaries --out DIR [--root DIR] [--table table4|memory] [--pass P] [--device cpu]
+                                        [--sizes.*]   # each adversary on its victim at 240 agents, resumable
     python scripts/paper.py kernel-cache [--out .warpcache.tgz]   # a GPU's kernel cache, compiled on this CPU
     python scripts/paper.py ship [--root DIR] [--report RESULTS_JSON] [--pass P]   # victim, Ours' adversary, finetune
                                      # become assets/policies' defaults, with their records
@@ -57,7 +59,7 @@ import tyro
 
 from warpadv.campaign import chunks, curves, evaluation, experiments, ledger, parking, returns
 from warpadv.errors import UserError, run_cli
-from warpadv.evaluation.budget import Budget
+from warpadv.evaluation.budget import AdversarySizes, Budget
 
 USAGE = ("usage: paper.py {table5,table4,memory,share} ROW [--stage all|attack|finetune] [--pass P] [--root DIR] "
          "[--reward-weights paper|tuned] [flags] | paper.py fig2 ... | paper.py status | paper.py results | "
@@ -99,7 +101,7 @@ def _campaign_root(root: str) -> Path:
 
 def results(root: str = "logs/paper", table: str = "table4", pass_: PassOption = None) -> None:
     """Print Table IV (or the memory rows) from the adversaries' curves under --root: of the finished runs, or at
-    --pass P's Stage II length, of every run that has trained so far (a later pass's runs too)."""
+    --pass P's Stage II length, of every run that has trained that far (those a later pass extends too)."""
     _campaign_root(root)
     if table not in ("table4", "memory"):
         raise UserError(f"results --table must be table4 or memory, got '{table}'")
@@ -133,16 +135,18 @@ def park(keep: tuple[str, ...] = (), root: str = "logs/paper", carry: bool = Fal
     carried = root_dir / parking.CARRIED
     if carry and carried.is_dir():
         mib = sum(f.stat().st_size for f in carried.iterdir()) / 2**20
+        top = parking.checkout_top(root_dir)
+        name = _from_top(carried, top)  # what a call's carry names
         if (whole := mib + parking.travelling_mib(root)) > parking.CALL_CARRY_MIB:
-            print(f"{carried}: {mib:.1f} MiB that the training calls carry; the kit calls need not")
-            _carry_plan(root_dir, keep, whole)
+            print(f"{name}: {mib:.1f} MiB that the training calls carry; the kit calls need not")
+            _carry_plan(root_dir, keep, whole, top)
         else:
-            print(f"{carried}: {mib:.1f} MiB that the training calls carry (carry [\"{carried}\", ...]); the kit "
-                  "calls need not")
+            print(f"{name}: {mib:.1f} MiB that the training calls carry (carry [\"{name}\", ...]); the kit calls "
+                  "need not")
     _travel_line(root)
 
 
-def _carry_plan(root: Path, keep: tuple[str, ...], whole: float) -> None:
+def _carry_plan(root: Path, keep: tuple[str, ...], whole: float, top: Path) -> None:
     """Where the tree and all of ROOT/.parked pass what one call carries: which call carries which copy, in the
     order of the --keep rows, and the rows that each call can run."""
     runs = [(root / e["run"] / f"seed{e['seed']}").resolve() for e in ledger.ledger(root)]
@@ -150,19 +154,28 @@ def _carry_plan(root: Path, keep: tuple[str, ...], whole: float) -> None:
     for k in keep:
         dirs = [d.resolve() for d in experiments.keep_dirs(root, [k])]
         found = [f for run in runs if parking.kept(run, dirs) and (f := parking.parked_in(root, run))]
-        rows.append((k, [(str(root / parking.CARRIED / r["blob"]), r["bytes"] / 2**20) for _, r in found]))
+        rows.append((k, [(_from_top(root / parking.CARRIED / r["blob"], top), r["bytes"] / 2**20) for _, r in found]))
     kit, free = parking.kit_last_call(root), parking.CALL_CARRY_MIB - parking.travelling_mib(root)
     first = (free - sum(f.stat().st_size for f in kit) / 2**20, parking.CALL_CARRY_PATHS - len(kit))
     calls = parking.carry_calls(rows, first, (free, parking.CALL_CARRY_PATHS))
-    print(f"the tree and {root / parking.CARRIED} make {whole:.1f} MiB, more than the {parking.CALL_CARRY_MIB} MiB a "
-          "call carries: carry the copies one by one over these calls (a warm machine keeps what came before)")
-    top, ready = parking.checkout_top(root), []
+    print(f"the tree and {_from_top(root / parking.CARRIED, top)} make {whole:.1f} MiB, more than the "
+          f"{parking.CALL_CARRY_MIB} MiB a call carries: carry the copies one by one over these calls (a warm machine "
+          "keeps what came before)")
+    if first[0] < 0:
+        print(f"  warning: the kit's last call alone passes {parking.CALL_CARRY_MIB} MiB by {-first[0]:.1f} MiB: "
+              "make the kit with smaller parts (KIT_PART, below)")
+    ready = []
     for i, (copies, rows_ready) in enumerate(calls):
         ready += rows_ready
-        beside = f", the kit's last, beside {' '.join(str(f.relative_to(top)) for f in kit)}" if i == 0 and kit else ""
+        beside = f", the kit's last, beside {' '.join(_from_top(f, top) for f in kit)}" if i == 0 and kit else ""
         print(f"  call {i + 1}{beside}: carry {json.dumps(copies)}; rows it can run: {' '.join(ready) or 'none'}")
     if not kit:
         print("  (no kit in .devkit: make it, then park again, so that its last call carries copies beside it)")
+
+
+def _from_top(path: Path, top: Path) -> str:
+    """A path as a device call's carry names it: from the checkout's top, wherever this command runs."""
+    return str(path.resolve().relative_to(top.resolve()))
 
 
 def unpark(keep: tuple[str, ...] = (), root: str = "logs/paper") -> None:
@@ -201,6 +214,28 @@ def evaluate(out: str, root: str = "logs/paper", device: str = "cpu", budget: Bu
     write_report(policies, out, adversary, device=resolve_device(device), budget=budget, resume=resume,
                  order=list(known))  # the paper's order, then the share rows, whichever process added them
     print(f"wrote {Path(out) / 'report.md'}")
+
+
+def adversaries(out: str, root: str = "logs/paper", table: str = "table4", pass_: PassOption = None,
+                device: str = "cpu", sizes: AdversarySizes = AdversarySizes()) -> None:
+    """Table IV's adversaries (--table memory: the memory rows') each frozen on its victim at 240 agents, and their
+    attack transfer to plain MuJoCo, into --out (one JSON a run, TABLE.md): at --pass P's Stage II length, or
+    without one the finished runs. It resumes: a file of the same adversary and sizes is kept, so that a pass's
+    folder keeps the runs since extended (their checkpoint at that length is no longer in their folder)."""
+    if table not in ("table4", "memory"):
+        raise UserError(f"adversaries --table must be table4 or memory, got '{table}'")
+    sizes.check()
+    from warpadv.evaluation.adversaries import evaluate_adversaries  # here: torch and warp load for this command only
+    from warpadv.learning.train import resolve_device
+
+    found, left_out = evaluation.table4_adversaries(_campaign_root(root), table, pass_)
+    for line in left_out:
+        print(f"left out: {line}")
+    if not found:
+        raise UserError(f"no adversary of {table} under {root} to evaluate ({len(left_out)} left out, above)")
+    print(f"evaluating {', '.join(found)} on {device}, into {out}")
+    evaluate_adversaries(found, out, sizes, resolve_device(device), summary=f"{table}.md")
+    print(f"wrote {Path(out) / f'{table}.md'}")
 
 
 def ship(root: str = "logs/paper", report: str | None = None, pass_: PassOption = None) -> None:
@@ -264,7 +299,7 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 0
     commands = {"fig2": fig2, "status": status, "results": results, "tidy": tidy, "victim": victim, "park": park,
-                "unpark": unpark, "unpack": unpack, "evaluate": evaluate, "ship": ship,
+                "unpark": unpark, "unpack": unpack, "evaluate": evaluate, "adversaries": adversaries, "ship": ship,
                 "kernel-cache": kernel_cache}
     if argv[:1] and argv[0] in commands:
         return run_cli(lambda: tyro.cli(commands[argv[0]], args=argv[1:]))

@@ -255,6 +255,11 @@ def test_table4_at_a_pass_length_counts_each_run_that_trained_that_far_over_its_
     at_one = curves.table4(copy, length=1).splitlines()
     assert at_one[0].endswith("| short of 1 |") and at_one[2].endswith("| 3.000 ± 1.414 (2 seeds) | 2 | 1 | 0 |")
     assert curves.table4(copy, length=3).splitlines()[2] == "| Ours w/ total Privileged Info. | – | – | – | 2 |"
+    # a run a later pass is extending counts at the earlier pass's length, and apart without one
+    progress = experiments.adversary_dir(copy, "force_full", 2) / "progress.json"
+    progress.write_text(json.dumps({**json.loads(progress.read_text()), "finished": False}))
+    assert curves.table4(copy, length=1).splitlines()[2].endswith("| 3.000 ± 1.414 (2 seeds) | 2 | 1 | 0 |")
+    assert curves.table4(copy).splitlines()[2].endswith("| 6.000 (1 seed) | 2 | 2 | 1 |")
 
 
 def test_a_resumed_chunks_first_iterations_stay_out_of_the_statistics_and_curves(tmp_path: Path) -> None:
@@ -275,6 +280,9 @@ def test_a_resumed_chunks_first_iterations_stay_out_of_the_statistics_and_curves
     (tmp_path / "progress.json").write_text(json.dumps({"first": 10, "chunks": [{"start_iteration": 10},
                                                                                {"start_iteration": 30}]}))
     assert ledger.settled_curves(tmp_path, "count_per_step")[0] == [i for i in range(40) if not 30 <= i < 30 + warmup]
+    # at a length: the settled iterations before first + length (25 here)
+    early = [values[i] for i in range(25)]
+    assert ledger.tail_mean(tmp_path, "count_per_step", length=15) == pytest.approx(sum(early) / len(early))
     (tmp_path / "progress.json").unlink()  # a folder of no chunk records: its curve as logged
     assert ledger.settled_curves(tmp_path, "count_per_step")[0] == list(range(40))
 

@@ -311,7 +311,7 @@ def test_park_carry_plans_the_calls_where_the_tree_and_the_copies_pass_a_call(
     # room for one copy beside the tree alone, and none beside the kit's last part
     monkeypatch.setattr(parking, "CALL_CARRY_MIB", parking.travelling_mib(Path.cwd()) + 1.5 * copy / 2**20)
     capsys.readouterr()
-    paper.park(keep, root="camp", carry=True)
+    paper.park(keep, root=str(campaign.resolve()), carry=True)  # an absolute root: carry still names from the top
     lines = capsys.readouterr().out.splitlines()
     assert lines[2:5] == ["  call 1, the kit's last, beside .devkit/kit.tar.part01 .devkit/install-kit.sh: carry []; "
                           "rows it can run: none",
@@ -327,3 +327,16 @@ def _load_paper():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def test_the_kits_last_call_is_its_last_part_and_the_files_beside_it(campaign: Path) -> None:
+    assert parking.kit_last_call(campaign) == []  # no kit made
+    kit = Path(".devkit")
+    kit.mkdir()
+    for name in ("kit.tar.part09", "kit.tar.part10", "kit.tar.part00", "install-kit.sh", "kit.sha256"):
+        (kit / name).write_bytes(b"k")
+    top = Path.cwd().resolve()
+    assert parking.kit_last_call(campaign) == [top / ".devkit/kit.tar.part10", top / ".devkit/install-kit.sh",
+                                               top / ".devkit/kit.sha256"]
+    (top / ".warpcache.tgz").write_bytes(b"c")
+    assert parking.kit_last_call(campaign)[-1] == top / ".warpcache.tgz"

@@ -1,6 +1,7 @@
 """What a campaign's reports evaluate: Table V's policies trained so far under a root (Baseline and each row's
-finetune, in the paper's order) with Ours' adversary they face, and each root's Stage I. `paper.py evaluate` and
-`gpu_session.sh eval` take their policies from here.
+finetune, in the paper's order) with Ours' adversary they face, each root's Stage I, and the adversaries of Table
+IV's rows (or the memory rows') on their victim. `paper.py evaluate`, `paper.py adversaries` and `gpu_session.sh
+eval` take their policies from here.
 """
 
 from __future__ import annotations
@@ -82,3 +83,37 @@ def stage1_policies(roots: Sequence[str | Path], seed: int = VICTIM_SEED) -> lis
                    "parked": e["parked"]}
                   for e in ledger.ledger(root) if e["run"] == "stage1" and e["seed"] == seed and e["checkpoint"]]
     return found
+
+
+def table4_adversaries(root: str | Path, table: str = "table4", pass_: int | None = None, seed: int = VICTIM_SEED
+                       ) -> tuple[dict[str, dict], list[str]]:
+    """The adversaries of a table's rows under root, once each, in its order: {adversary: {"label", "checkpoint"
+    (at the pass's Stage II length, which a run extended since no longer holds in its folder; without a pass, the
+    finished run's newest), "victim" (the one it trained on), "curve" (its training count per step there)}}, and a
+    line for each row left out: untrained, short of the pass, or, without one, unfinished."""
+    lengths = checked_pass(pass_)
+    runs = {(e["run"], e["seed"]): e for e in ledger.ledger(root)}
+    found: dict[str, dict] = {}
+    left_out = []
+    for name, r in TABLES[table].items():
+        run, log_dir = f"adversary/{r.adversary}", Path(root) / "adversary" / r.adversary / f"seed{seed}"
+        if r.adversary in found:  # the memory rows' MLPs are Table IV's runs
+            continue
+        if (e := runs.get((run, seed))) is None:
+            left_out.append(f"{name}: {run} (seed {seed}) is not trained under {root}")
+        elif lengths is None and not e["finished"]:
+            left_out.append(f"{name}: {run} has not finished ({e['done']} of {e['target']} iterations): let it "
+                            "finish, or give the --pass it has reached")
+        elif lengths is not None and e["done"] < lengths.attack:
+            left_out.append(f"{name}: {run} has trained {e['done']} of pass {pass_}'s {lengths.attack} iterations")
+        elif (victim := ledger.recorded_flag(log_dir, "--victim")) is None:
+            left_out.append(f"{name}: {run} recorded no --victim: evaluate it with `evaluate.py attack-success`")
+        else:
+            first = (ledger.read_progress(log_dir) or {}).get("first", 0)
+            checkpoint = Path(root) / e["checkpoint"] if lengths is None else log_dir / (
+                f"model_{first + lengths.attack - 1}.pt")
+            found[r.adversary] = {"row": name, "label": r.label, "checkpoint": checkpoint,
+                                  "victim": victim,
+                                  "curve": ledger.tail_mean(log_dir, "count_per_step",
+                                                            None if lengths is None else lengths.attack)}
+    return found, left_out

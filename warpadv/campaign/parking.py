@@ -35,9 +35,10 @@ CALL_CARRY_MIB = 63
 """What one device call may carry, tree and kit part together, with 1 MiB of the 64 to spare (calls of 63.7 MiB
 went through on 2026-12-24, FINDINGS 36)."""
 CALL_CARRY_PATHS = 8
-"""The git-ignored paths one device call may carry beside its tree."""
+"""How many git-ignored paths one device call may carry beside its tree."""
 KIT_LAST_CALL = (".devkit/install-kit.sh", ".devkit/kit.sha256", ".warpcache.tgz")
-"""What the kit's last call carries beside its last part (`benchmarks/gpu_session.sh`), relative to the checkout."""
+"""What the kit's last call carries beside its last part, relative to the checkout: the installer and checksums
+`make-kit.sh` writes, and the kernel cache (`benchmarks/gpu_session.sh`)."""
 
 
 def _git(root: Path, *args: str, text: bool = True) -> str | bytes:
@@ -245,8 +246,8 @@ def carry_calls(rows: Sequence[tuple[str, Sequence[tuple[str, float]]]], first: 
                 later: tuple[float, int]) -> list[tuple[list[str], list[str]]]:
     """Spread the carried copies over device calls in the order of the rows that need them, each row given as its
     name and its copies' (path, MiB): the first call has `first` (MiB, carry paths) free beside the tree, each later
-    one `later`. Returns each call's copies and the rows whose last copy comes in it (a warm machine keeps what
-    earlier calls carried, so a row can start from that call on)."""
+    one `later`. Returns each call's copies and the rows that join in it: each row in the first call by which it
+    and every row before it have all their copies (a warm machine keeps what earlier calls carried)."""
     calls: list[tuple[list[str], list[str]]] = [([], [])]
     mib, paths = first
     sent: set[str] = set()
@@ -267,6 +268,7 @@ def carry_calls(rows: Sequence[tuple[str, Sequence[tuple[str, float]]]], first: 
 
 
 def checkout_top(repo: str | Path) -> Path:
+    """The top folder of the git checkout that holds `repo`."""
     return Path(_git(Path(repo), "rev-parse", "--show-toplevel"))
 
 

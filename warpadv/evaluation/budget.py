@@ -3,7 +3,7 @@ that a command can take them as flags without loading the simulator."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 from ..errors import UserError
 
@@ -75,3 +75,25 @@ class Budget:
 
 TINY = Budget(num_envs=2, attack_steps=10, episode_s=0.1, tracking_steps=10, push_increment=1.0,
               push_interval_s=0.1, push_max=1.0, random_pushes=1, stairs_time_s=0.2, sim2sim_trials=2, sim2sim_s=0.2)
+
+
+@dataclass(frozen=True)
+class AdversarySizes:
+    """Sizes of the runs that set adversaries side by side on their victim (`paper.py adversaries`)."""
+
+    num_envs: int = 240
+    """Robots attacked at once (the paper's 240)."""
+    steps: int = 1000
+    """Policy steps of the frozen attack (20 s at 50 Hz)."""
+    transfer_trials: int = 15
+    """Robots per simulator and terrain in the attack transfer; 0 leaves it out."""
+    transfer_s: float = 20.0
+    """Each attack-transfer episode's length [s]."""
+
+    def check(self) -> None:
+        """One line on the first size no run could take, before any simulator is built."""
+        for name, value in asdict(self).items():
+            if value < 0 or value == 0 and name != "transfer_trials":
+                raise UserError(f"--sizes.{name.replace('_', '-')} {value}: give "
+                                + ("0 or more (0 leaves the attack transfer out)" if name == "transfer_trials"
+                                   else "a size above 0"))

@@ -153,8 +153,9 @@ def _ratio(r: dict) -> str:
     return "n/a (no fall in Newton)" if r["transfer_ratio"] is None else f"{r['transfer_ratio']:.2f}"
 
 
-def transfer_section(results: dict[str, dict]) -> str:
-    """report.md's attack-transfer table, one row per victim and terrain ("" where no adversary ran)."""
+def transfer_section(results: dict[str, dict], column: str = "Victim") -> str:
+    """report.md's attack-transfer table, one row per victim (or, named by `column`, adversary) and terrain ("" where
+    no adversary ran)."""
     rows = [(name, r[f"attack_transfer_{t}"]) for name, r in results.items() for t in SIM_TERRAINS
             if f"attack_transfer_{t}" in r]
     if not rows:
@@ -166,7 +167,7 @@ def transfer_section(results: dict[str, dict]) -> str:
              "records. The unseen heightfield exists only in MuJoCo: Newton runs it on its rough tiles. Transfer "
              "ratio = MuJoCo's fall rate under attack / Newton's: near 1, the attack exploits the policy; near 0, "
              "it exploits Newton's physics (docs/attack-transfer.md).", "",
-             "| Victim | MuJoCo terrain | Newton terrain | Newton clean | Newton attacked | MuJoCo clean | "
+             f"| {column} | MuJoCo terrain | Newton terrain | Newton clean | Newton attacked | MuJoCo clean | "
              "MuJoCo attacked | Transfer ratio |", "|---" * 8 + "|"]
     lines += [f"| {name} | {r['terrain']} | {r['newton_terrain']} | {_rate(r['newton_clean'])} | "
               f"{_rate(r['newton_attacked'])} | {_rate(r['mujoco_clean'])} | {_rate(r['mujoco_attacked'])} | "
