@@ -225,14 +225,14 @@ def adversaries(out: str, root: str = "logs/paper", table: str = "table4", pass_
     if table not in ("table4", "memory"):
         raise UserError(f"adversaries --table must be table4 or memory, got '{table}'")
     sizes.check()
-    from warpadv.evaluation.adversaries import evaluate_adversaries  # here: torch and warp load for this command only
-    from warpadv.learning.train import resolve_device
-
     found, left_out = evaluation.table4_adversaries(_campaign_root(root), table, pass_)
     for line in left_out:
         print(f"left out: {line}")
     if not found:
         raise UserError(f"no adversary of {table} under {root} to evaluate ({len(left_out)} left out, above)")
+    from warpadv.evaluation.adversaries import evaluate_adversaries  # here: torch and warp load for this command only
+    from warpadv.learning.train import resolve_device
+
     print(f"evaluating {', '.join(found)} on {device}, into {out}")
     evaluate_adversaries(found, out, sizes, resolve_device(device), summary=f"{table}.md")
     print(f"wrote {Path(out) / f'{table}.md'}")

@@ -320,6 +320,14 @@ def test_park_carry_plans_the_calls_where_the_tree_and_the_copies_pass_a_call(
                           'table5:shi:1']
     assert lines[0] == "camp/.parked: 0.0 MiB that the training calls carry; the kit calls need not"
     assert "more than the" in lines[1] and len(lines) == 6
+    top = Path.cwd()
+    monkeypatch.chdir(campaign)  # from inside the root, a carry still names its copies from the checkout's top
+    paper.park(keep, root=".", carry=True)
+    assert capsys.readouterr().out.splitlines()[3] == lines[3]
+    monkeypatch.chdir(top)
+    (kit / "kit.tar.part01").write_bytes(b"k" * (3 * copy))  # a last part that leaves the call no room
+    paper.park(keep, root="camp", carry=True)
+    assert "  warning: the kit's last call alone passes" in capsys.readouterr().out.splitlines()[2]
 
 
 def _load_paper():

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from . import ledger
-from .experiments import TABLES, VICTIM_SEED, Row, checked_pass, finetune_dir
+from .experiments import TABLES, VICTIM_SEED, Row, adversary_dir, checked_pass, finetune_dir
 
 REPORT_TABLES = ("table5", "share")
 """The tables whose policies Table V's report evaluates: the paper's rows, then the attacked share's (beyond it)."""
@@ -96,7 +96,7 @@ def table4_adversaries(root: str | Path, table: str = "table4", pass_: int | Non
     found: dict[str, dict] = {}
     left_out = []
     for name, r in TABLES[table].items():
-        run, log_dir = f"adversary/{r.adversary}", Path(root) / "adversary" / r.adversary / f"seed{seed}"
+        run, log_dir = f"adversary/{r.adversary}", adversary_dir(Path(root), r.adversary, seed)
         if r.adversary in found:  # the memory rows' MLPs are Table IV's runs
             continue
         if (e := runs.get((run, seed))) is None:
