@@ -75,13 +75,15 @@ def read_curves(log_dir: Path, column: str) -> tuple[list[int], list[float]]:
     return [i for i, _ in pairs], [v for _, v in pairs]
 
 
-def settled_curves(log_dir: Path, column: str) -> tuple[list[int], list[float]]:
-    """read_curves less the RESUME_WARMUP iterations from each resumed chunk's start (progress.json's chunks)."""
+def settled_curves(log_dir: Path, column: str, length: int | None = None) -> tuple[list[int], list[float]]:
+    """read_curves less the RESUME_WARMUP iterations from each resumed chunk's start (progress.json's chunks); of the
+    run's first `length` iterations where given (a pass that a longer run has gone beyond)."""
     progress = read_progress(log_dir) or {}
     starts = [c["start_iteration"] for c in progress.get("chunks", []) if "start_iteration" in c]
     first = progress.get("first", min(starts, default=0))
     unsettled = {i for s in starts if s > first for i in range(s, s + RESUME_WARMUP)}
-    pairs = [(i, v) for i, v in zip(*read_curves(log_dir, column)) if i not in unsettled]
+    pairs = [(i, v) for i, v in zip(*read_curves(log_dir, column))
+             if i not in unsettled and (length is None or i < first + length)]
     return [i for i, _ in pairs], [v for _, v in pairs]
 
 
@@ -132,11 +134,9 @@ def reach(log_dir: Path) -> int:
 
 
 def tail_mean(log_dir: Path, column: str, length: int | None = None) -> float | None:
-    """The mean of the last TABLE4_TAIL settled values, of the run's first `length` iterations where given (a pass
-    that a longer run has gone beyond)."""
-    first = (read_progress(log_dir) or {}).get("first", 0)
-    values = [v for i, v in zip(*settled_curves(log_dir, column)) if length is None or i < first + length]
-    return statistics.mean(values[-TABLE4_TAIL:]) if values else None
+    """The mean of the last TABLE4_TAIL settled values (of the run's first `length` iterations where given)."""
+    values = settled_curves(log_dir, column, length)[1][-TABLE4_TAIL:]
+    return statistics.mean(values) if values else None
 
 
 def read_campaign(root: str | Path) -> dict:
