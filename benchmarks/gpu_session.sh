@@ -21,8 +21,10 @@
 #      returns nothing); each call resumes the last one's chunks. Between calls, `python scripts/paper.py unpack
 #      FILES_DIR` in the repo root takes what came back (the stage folders that trained further, the console logs,
 #      the kernel cache), then commit, while the next call runs if need be; a call made before the unpack catches
-#      up on what the machine returned last ($W/returned below). Later calls on a warm machine need no
-#      install-kit.sh: this script sets PYTHONPATH itself.
+#      up on what the machine returned last ($W/returned below). Where the checkpoints unpacked leave no room
+#      for the next call's copies, `paper.py park --carry` again and commit: that call takes them back from
+#      $W/returned (on 2026-12-25 two returned 2,725 checkpoints grew the tree from 22 to 39 MiB). Later calls on a
+#      warm machine need no install-kit.sh: this script sets PYTHONPATH itself.
 # Every stage fits the call's deadline (DEADLINE_S, default 560 s of the 600 a call may run), and `pack` runs on
 # exit, so a call cut short by its own timeouts still returns what it has. Logs gather in /tmp/gpu/logs.
 #   cudatest the CUDA PPO test alone: the graph's capture, and its replay under torch's sync checking (feedforward
@@ -96,9 +98,10 @@ ROOT=${ROOT:-results/campaign}; DEVICE=${DEVICE:-cuda}  # DEVICE=cpu: a dry run 
 if [ -f .warpcache.tgz ] && [ ! -d ~/.cache/warp ]; then mkdir -p ~/.cache && tar -xzf .warpcache.tgz -C ~/.cache && touch "$W/cache_carried"; fi
 L=$W/logs; rm -rf "$L" "$W/console_logs"; mkdir -p "$L"; touch "$W/start"  # this call's logs; pack returns what changed after it
 # This tree is a copy of the caller's: what this machine returned before and the caller has not unpacked yet (it
-# called again first) comes back from $W/returned, or those chunks would train again (CATCH_UP=0: train on the tree)
+# called again first) comes back from $W/returned, or those chunks would train again (CATCH_UP=0: train on the tree);
+# so does a returned checkpoint the caller unpacked and parked since, which the call then need not carry
 if [ -d "$W/returned" ] && [ "${CATCH_UP:-1}" != 0 ]; then
-  python3 -c "import sys; from warpadv.campaign.returns import catch_up; [print(x) for x in catch_up(sys.argv[1])]" \
+  python3 -c "import sys; from warpadv.campaign.returns import catch_up; [print(x) for x in catch_up(sys.argv[1], parked_too=True)]" \
     "$W/returned" | tee "$L/catch_up.txt"
 fi
 END=$((SECONDS + ${DEADLINE_S:-560}))

@@ -256,9 +256,14 @@ def unpack(call_dir: Annotated[str, tyro.conf.Positional]) -> None:
     kernel cache; an older return never overwrites a newer state. Then commit before the next call."""
     if not Path(call_dir).is_dir():
         raise UserError(f"no folder {call_dir}: give the folder a device call's files came back to")
-    for line in returns.unpack(Path(call_dir)):
+    lines = returns.unpack(Path(call_dir))
+    for line in lines:
         print(line)
     print("now commit it (git add -A results; git commit), before or while the next call runs")
+    if any("iterations there" in line for line in lines):
+        print(f"the tree a device call carries is now {parking.travelling_mib('.'):.1f} MiB: where the next call's "
+              "copies no longer fit beside it, `paper.py park --keep ROWS --carry` again, then commit (the machine "
+              "has the checkpoints it returned: that call carries only the copies it has not had yet)")
 
 
 def kernel_cache(out: str = ".warpcache.tgz", tables: tuple[str, ...] = ()) -> None:

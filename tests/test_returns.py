@@ -80,6 +80,28 @@ def test_catch_up_takes_what_the_machine_trained_further_and_nothing_else(tmp_pa
     assert returns.catch_up(kept, tree) == []  # caught up
 
 
+def test_catch_up_on_a_device_puts_back_a_returned_checkpoint_the_caller_parked_since(tmp_path: Path) -> None:
+    """The caller unpacked a return and parked its checkpoint (the tree as far, without one): a device call takes
+    it back from what its machine returned, with its old time, so that the call neither carries nor returns it."""
+    kept, tree = tmp_path / "kept", tmp_path / "tree"
+    _run(kept, "adversary/full/seed1", 1500, 0, (2725,))
+    _run(tree, "adversary/full/seed1", 1500, 1226)  # unpacked, recorded, then parked
+    _run(kept, "adversary/shi/seed1", 0, 100, (99,))
+    _run(tree, "adversary/shi/seed1", 0, 200)  # further here, parked: not the returned one
+    for f in kept.rglob("*"):
+        os.utime(f, (1, 1))
+    assert returns.catch_up(kept, tree) == []  # the caller's unpack: what it parked stays parked
+
+    lines = returns.catch_up(kept, tree, parked_too=True)
+
+    full = tree / "results/campaign/adversary/full/seed1"
+    assert len(lines) == 1 and "model_2725.pt: parked since it came back" in lines[0]
+    assert zipfile.ZipFile(full / "model_2725.pt").read("data.pkl") == b"adversary/full/seed1 2725"
+    assert (full / "model_2725.pt").stat().st_mtime == 1  # not newer than the call's start: pack leaves it
+    assert not list((tree / "results/campaign/adversary/shi/seed1").glob("model_*"))
+    assert returns.catch_up(kept, tree, parked_too=True) == []
+
+
 def _pack(kept: Path, out: Path, part_bytes: int = 700) -> None:
     """What gpu_session.sh pack sends: the changed files in one tar, split into parts."""
     buffer = io.BytesIO()

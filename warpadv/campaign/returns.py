@@ -10,6 +10,7 @@ call's tree that was copied before the caller had unpacked it (every call runs o
 from __future__ import annotations
 
 import io
+import shutil
 import tarfile
 import tempfile
 from pathlib import Path, PurePosixPath
@@ -28,15 +29,20 @@ def newer(there: Path, here: Path) -> bool:
     return ahead > behind or (ahead == behind and finished)
 
 
-def catch_up(kept: Path, tree: Path = Path(".")) -> list[str]:
+def catch_up(kept: Path, tree: Path = Path("."), parked_too: bool = False) -> list[str]:
     """Bring into tree what `kept` holds at the same paths: each stage folder that is `newer` there (its newest
     checkpoint and records, in place of the tree's) and each other file the tree lacks (console logs). Copies get
-    a fresh time, so a device call's pack returns them. Returns one line per run or file brought."""
+    a fresh time, so a device call's pack returns them. parked_too (a device call's): also the newest checkpoint of
+    a folder the tree holds as far but without one, parked since it came back (the caller unpacked and parked it
+    again, so that the tree fits beside the copies still to carry): this machine has its bytes, so the call need
+    not carry them. Returns one line per run or file brought."""
     kept, tree, lines = Path(kept), Path(tree), []
     runs = ledger.run_dirs(kept)
     for run in runs:
         mine = tree / run.relative_to(kept)
         if not newer(run, mine):
+            if parked_too and (line := _parked_since(run, mine)):
+                lines.append(line)
             continue
         here = ledger.reach(mine) if mine.is_dir() else 0
         mine.mkdir(parents=True, exist_ok=True)
@@ -55,6 +61,15 @@ def catch_up(kept: Path, tree: Path = Path(".")) -> list[str]:
             mine.write_bytes(f.read_bytes())
             lines.append(f"{mine}: new here: taken")
     return lines
+
+
+def _parked_since(run: Path, mine: Path) -> str | None:
+    """Put back the checkpoint of `run` into `mine`, as far but without one (parked since), keeping its time."""
+    newest = ledger.newest_checkpoint(run)
+    if newest is None or ledger.model_files(mine) or ledger.reach(run) != ledger.reach(mine):
+        return None
+    shutil.copy2(newest, mine / newest.name)  # its old time: the call's pack sends back only what trains further
+    return f"{mine / newest.name}: parked since it came back, taken from what this machine returned"
 
 
 def _joined(parts: list[Path]) -> io.BytesIO:
