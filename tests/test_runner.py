@@ -13,6 +13,7 @@ from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils.logger import Logger
 from tensordict import TensorDict
 
+from warpadv.learning import runner as runner_module
 from warpadv.learning.runner import DeferredLogger, Runner
 from warpadv.simulation.config import EnvCfg
 from warpadv.tasks import PPOCfg
@@ -125,7 +126,7 @@ def test_a_chunk_writes_its_last_checkpoint_once(tmp_path, monkeypatch) -> None:
                  num_learning_epochs=1).runner_cfg({"actor": ["policy"], "critic": ["policy"]})
     runner = Runner(_StandInEnv(), cfg, log_dir=str(tmp_path), meta={"task": "stand_in"})
     written = []
-    monkeypatch.setattr(torch, "save", lambda obj, path: (written.append(Path(path).name), open(path, "wb").close()))
+    monkeypatch.setattr(runner_module, "write_whole", lambda path, data: written.append(Path(path).name))
     runner.learn(3)  # iterations 0-2: periodic saves at 0 and 2, then the final save of 2 again
     runner.logger.close()
-    assert written == ["model_0.pt.tmp", "model_2.pt.tmp"]
+    assert written == ["model_0.pt", "model_2.pt"]

@@ -10,6 +10,7 @@ import calendar
 import contextlib
 import dataclasses
 import fcntl
+import io
 import json
 import sys
 import time
@@ -17,6 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from ..errors import UserError
+from ..files import write_whole
 from . import ledger, parking
 
 
@@ -231,9 +233,9 @@ def drop_optimizer_moments(checkpoint: Path) -> bool:
         if key in data:
             data[key] = {**data[key], "state": {}}
     data[MOMENTS_DROPPED] = int(data.get("iter", 0))
-    partial = checkpoint.with_name(checkpoint.name + ".partial")  # a kill mid-write keeps the full file
-    torch.save(data, partial)
-    partial.replace(checkpoint)
+    buffer = io.BytesIO()
+    torch.save(data, buffer)
+    write_whole(checkpoint, buffer.getvalue())  # a kill mid-write keeps the full file
     return True
 
 
@@ -252,7 +254,7 @@ def tidy_run(log_dir: Path) -> bool:
 
 def _tidy(log_dir: Path) -> None:
     ledger.export_curves(log_dir)
-    for partial in [*Path(log_dir).glob("model_*.pt.partial"), *Path(log_dir).glob("model_*.pt.tmp")]:
+    for partial in Path(log_dir).glob("model_*.pt.partial"):
         partial.unlink()  # a save or drop_optimizer_moments killed mid-write
     newest = ledger.prune_checkpoints(log_dir)
     record_killed_chunk(log_dir)

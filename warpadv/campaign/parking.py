@@ -26,6 +26,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import UserError
+from ..files import write_whole
 
 PARKED = "parked.json"
 """ROOT/parked.json: each parked checkpoint's path (relative to the root) -> its blob, commit, bytes and date."""
@@ -61,7 +62,7 @@ def read_parked(root: str | Path) -> dict[str, dict]:
 def _write_parked(root: Path, records: dict[str, dict]) -> None:
     path = root / PARKED
     if records:  # whole or not at all: the ledger reads it without the restoring lock
-        _write(path, (json.dumps(dict(sorted(records.items())), indent=1) + "\n").encode())
+        write_whole(path, (json.dumps(dict(sorted(records.items())), indent=1) + "\n").encode())
     elif path.is_file():
         path.unlink()
 
@@ -143,7 +144,7 @@ def unpark(root: str | Path, runs: Iterable[str | Path] | None = None) -> list[s
             in_repo = path.relative_to(Path(_git(root, "rev-parse", "--show-toplevel"))).as_posix()
             raise UserError(f"git's blob {record['blob']} is not {rel} as it was parked: restore it by hand "
                             f"(git show {record['commit'][:12]}:{in_repo} > {in_repo})")
-        _write(path, data)
+        write_whole(path, data)
         _git(root, "add", "--", str(path))
         del records[rel]
         restored.append(rel)
@@ -158,14 +159,6 @@ def _is_parked(data: bytes, record: dict) -> bool:
         b"blob %d\0" % len(data) + data).hexdigest() == record["blob"])
 
 
-def _write(path: Path, data: bytes) -> None:
-    """Write whole or not at all: a kill mid-way leaves a .partial, never a torn checkpoint."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial")
-    partial.write_bytes(data)
-    partial.replace(path)
-
-
 def carry_copies(root: str | Path, runs: Iterable[str | Path]) -> list[str]:
     """Write ROOT/.parked/<blob> for the parked checkpoint of each run folder given, from git's objects, and drop
     the copies no such checkpoint names any more. Returns the parked paths it holds, relative to the root."""
@@ -175,7 +168,7 @@ def carry_copies(root: str | Path, runs: Iterable[str | Path]) -> list[str]:
     for rel, record in wanted.items():
         copy = carried / record["blob"]
         if not (copy.is_file() and _is_parked(copy.read_bytes(), record)):
-            _write(copy, _git(root, "cat-file", "blob", record["blob"], text=False))
+            write_whole(copy, _git(root, "cat-file", "blob", record["blob"], text=False))
     blobs = {record["blob"] for record in wanted.values()}
     for stale in (f for f in carried.glob("*") if f.name not in blobs) if carried.is_dir() else ():
         stale.unlink()
@@ -223,7 +216,7 @@ def _restore(root: Path, runs: list[Path]) -> list[str]:
                             "`python scripts/paper.py park --carry` in the repository and carry it again") from None
         if all(d is not None for d in data):
             for d, (rel, _) in zip(data, missing):  # a device's tree, without git: the record stays
-                _write(root / rel, d)
+                write_whole(root / rel, d)
             return [rel for rel, _ in missing]
         names = " ".join(str(Path(p).parent) for p, _ in missing)
         commits = ", ".join(sorted({r["commit"][:12] for _, r in missing}))

@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 from ..errors import UserError
+from ..files import write_whole
 from ..kernels.terminations import TERMINATION_TERMS
 from .attack_transfer import attack_transfer
 from .budget import AdversarySizes
@@ -83,7 +84,7 @@ def evaluate_adversaries(adversaries: dict[str, dict], out: str | Path, sizes: A
         a = adversaries[name]
         if terrain is None:
             result = attack_success(a["victim"], a["checkpoint"], sizes.num_envs, sizes.steps, device)
-            _write(out / file, {**result, "victim": str(a["victim"])})
+            write_whole(out / file, json.dumps({**result, "victim": str(a["victim"])}, indent=2))
         else:  # it rewrites its file after each of its four runs
             attack_transfer(a["victim"], a["checkpoint"], sizes.transfer_trials, sizes.transfer_s, terrain,
                             device=device, out=out / file)
@@ -91,13 +92,6 @@ def evaluate_adversaries(adversaries: dict[str, dict], out: str | Path, sizes: A
     results = {name: {file: r for file, (_, r) in runs.items()} for name, runs in files.items()}
     (out / summary).write_text(markdown(adversaries, results, sizes))
     return results
-
-
-def _write(path: Path, result: dict) -> None:
-    """Whole or not at all: a kill mid-way leaves a .partial, never a torn file that reads as kept."""
-    partial = path.with_name(path.name + ".partial")
-    partial.write_text(json.dumps(result, indent=2))
-    partial.replace(path)
 
 
 def markdown(adversaries: dict[str, dict], files: dict[str, dict[str, dict]], sizes: AdversarySizes) -> str:

@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 
 from ..attacks.envs import fitted_adversary
 from ..errors import UserError
+from ..files import write_whole
 from ..kernels.terminations import TERMINATION_TERMS
 from ..policies.checkpoint import file_digest, load_checkpoint
 from ..policies.export import export_policy
@@ -291,12 +292,10 @@ def report(policies: dict[str, str | Path], out: str | Path, adversary: str | Pa
             for n in (n for n in other.get("results", {}) if n not in policies):
                 results[n], digests[n], paths[n] = other["results"][n], other["digests"][n], other["policies"][n]
                 (finished.add if n in other.get("finished", []) else finished.discard)(n)
-            partial_path = out / "results.json.partial"
-            partial_path.write_text(json.dumps({
+            write_whole(out / "results.json", json.dumps({
                 "budget": asdict(b), "tiny": b == TINY, "device": device, "settings": settings, "digests": digests,
                 "policies": paths, "results": results, "finished": sorted(finished),
                 "complete": all(n in finished for n in results)}, indent=2))
-            partial_path.replace(out / "results.json")
         finally:
             os.close(folder)  # and with it the lock
 
