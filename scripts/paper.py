@@ -7,6 +7,7 @@
     python scripts/paper.py share ROW [--stage all|finetune] [--pass 1|2] [--root DIR]
                                       [--reward-weights paper|tuned] [task flags...]
     python scripts/paper.py fig2 [LOGDIR...] [--root DIR] [--table table4|memory] [--metric TAG] [--out fig2.png]
+                                 [--pass P]   # each run's first iterations of the pass's Stage II length
     python scripts/paper.py status [--root DIR] [--pass P]   # the campaign's ledger: every run, and ROOT/ledger.json
     python scripts/paper.py results [--root DIR] [--table table4|memory] [--pass P]   # Table IV from the curves
     python scripts/paper.py tidy [--root DIR]        # curves.csv and the newest checkpoint only, after a killed chunk
@@ -67,19 +68,21 @@ USAGE = ("usage: paper.py {table5,table4,memory,share} ROW [--stage all|attack|f
          "paper.py evaluate --out DIR | paper.py kernel-cache | paper.py ship")
 
 
-def fig2(log_dirs: Annotated[tuple[str, ...], tyro.conf.Positional] = (), root: str = "logs/paper",
-         metric: str = curves.FIG2_METRIC, out: str = "fig2.png", table: str = "table4", smooth: int = 25
-         ) -> None:
-    """Plot a logged scalar against iterations for each run (default: the rows of --table under --root), as its
-    trailing mean over --smooth iterations beside the raw values (--smooth 1: raw only)."""
-    if smooth < 1:
-        raise UserError(f"fig2 --smooth {smooth}: pass a window of 1 (raw values) or more iterations")
-    dirs, labels = (list(log_dirs), None) if log_dirs else curves.fig2_dirs(root, table)
-    print(f"wrote {curves.plot_fig2(dirs, out, metric, labels, smooth)}")
-
-
 PassOption = Annotated[int | None, tyro.conf.arg(name="pass", help="a pass of the campaign (experiments.PASSES: 1 or "
                                                                    "2): its stages' lengths and finetune folders")]
+
+
+def fig2(log_dirs: Annotated[tuple[str, ...], tyro.conf.Positional] = (), root: str = "logs/paper",
+         metric: str = curves.FIG2_METRIC, out: str = "fig2.png", table: str = "table4", smooth: int = 25,
+         pass_: PassOption = None) -> None:
+    """Plot a logged scalar against iterations for each run (default: the rows of --table under --root), as its
+    trailing mean over --smooth iterations beside the raw values (--smooth 1: raw only); --pass P: each run's
+    first iterations of that pass's Stage II length."""
+    if smooth < 1:
+        raise UserError(f"fig2 --smooth {smooth}: pass a window of 1 (raw values) or more iterations")
+    lengths = experiments.checked_pass(pass_)
+    dirs, labels = (list(log_dirs), None) if log_dirs else curves.fig2_dirs(root, table)
+    print(f"wrote {curves.plot_fig2(dirs, out, metric, labels, smooth, lengths.attack if lengths else None)}")
 
 
 def status(root: str = "logs/paper", pass_: PassOption = None) -> None:

@@ -113,6 +113,8 @@ def test_fig2_plots_the_logged_metric_of_each_run(root: Path, table4: dict, tmp_
     steps, values = curves.read_curve(dirs[0], "/termination/count_per_step")  # from curves.csv
     assert steps == [0, 1] and len(values) == 2
     assert curves.read_curve(dirs[0], "Loss/learning_rate")[0] == [0, 1]  # no curves.csv column: the events
+    assert curves.read_curve(dirs[0], "/termination/count_per_step", 1)[0] == [0]  # a pass's first iterations
+    assert curves.read_curve(dirs[0], "Loss/learning_rate", 1)[0] == [0]
     with pytest.raises(UserError, match="no logged scalar /no/such"):
         curves.read_curve(dirs[0], "/no/such")
     out = tmp_path / "fig2.png"
@@ -124,6 +126,10 @@ def test_fig2_plots_the_logged_metric_of_each_run(root: Path, table4: dict, tmp_
                           "0", "--out", str(tmp_path / "bad.png")], capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
         "error: fig2 --smooth 0: pass a window of 1 (raw values) or more iterations"]
+    assert not (tmp_path / "bad.png").exists()
+    bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper.py"), "fig2", "--root", str(root), "--pass",
+                          "7", "--out", str(tmp_path / "bad.png")], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1 and "--pass 7 is no pass" in bad.stderr
     assert not (tmp_path / "bad.png").exists()
 
 

@@ -12,21 +12,21 @@ from . import ledger
 from .experiments import FIG2_ROWS, FIGURE_ROWS, TABLES, adversary_dir
 
 
-def read_curve(log_dir: str | Path, metric: str) -> tuple[list[int], list[float]]:
+def read_curve(log_dir: str | Path, metric: str, length: int | None = None) -> tuple[list[int], list[float]]:
     """(iterations, values) of one logged scalar: from log_dir's curves.csv where it has the scalar (a campaign
     run's, which spans every chunk; settled, as its statistics are: `ledger.settled_curves`), else from the
-    TensorBoard event files in log_dir."""
+    TensorBoard event files in log_dir; of the run's first `length` iterations where given."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     column = {tag: c for c, tag in ledger.CURVES.items()}.get(metric)
     if column and (Path(log_dir) / "curves.csv").is_file():
-        return ledger.settled_curves(Path(log_dir), column)
+        return ledger.settled_curves(Path(log_dir), column, length)
     acc = EventAccumulator(str(log_dir), size_guidance={"scalars": 0})
     acc.Reload()
     if metric not in acc.Tags()["scalars"]:
         raise UserError(f"{log_dir} has no logged scalar {metric}: pass the log dir of a training run "
                         "(it holds events.out.tfevents.*) and a --metric it logged")
-    events = acc.Scalars(metric)
+    events = [e for e in acc.Scalars(metric) if length is None or e.step < length]
     return [e.step for e in events], [e.value for e in events]
 
 
@@ -35,9 +35,10 @@ FIG2_METRIC = "/termination/count_per_step"
 
 
 def plot_fig2(log_dirs: Sequence[str | Path], out: str | Path, metric: str = FIG2_METRIC,
-              labels: Sequence[str] | None = None, smooth: int = 25) -> Path:
+              labels: Sequence[str] | None = None, smooth: int = 25, length: int | None = None) -> Path:
     """One curve of `metric` against iterations per log dir, in one PNG (the shape of Fig. 2): each run's trailing
-    mean over `smooth` iterations, over its raw values drawn faint (smooth 1: the raw values alone)."""
+    mean over `smooth` iterations, over its raw values drawn faint (smooth 1: the raw values alone); each of its
+    first `length` iterations where given (a pass's length, that longer runs have gone beyond)."""
     from matplotlib.figure import Figure
 
     if not log_dirs:
@@ -48,7 +49,7 @@ def plot_fig2(log_dirs: Sequence[str | Path], out: str | Path, metric: str = FIG
     names = [Path(d).name for d in log_dirs]
     for i, d in enumerate(log_dirs):  # runs of one name (seed1) are told apart by their folders
         name = names[i] if names.count(names[i]) == 1 else "/".join(Path(d).parts[-2:])
-        steps, values = read_curve(d, metric)
+        steps, values = read_curve(d, metric, length)
         line, = ax.plot(steps, ledger.trailing_mean(values, smooth), label=labels[i] if labels else name)
         if smooth > 1:
             ax.plot(steps, values, color=line.get_color(), alpha=0.2, linewidth=0.6)
