@@ -140,7 +140,8 @@ def park(keep: tuple[str, ...] = (), root: str = "logs/paper", carry: bool = Fal
         mib = sum(f.stat().st_size for f in carried.iterdir()) / 2**20
         top = parking.checkout_top(root_dir)
         name = _from_top(carried, top)  # what a call's carry names
-        if (whole := mib + parking.travelling_mib(root)) > parking.CALL_CARRY_MIB:
+        whole, kit = mib + parking.travelling_mib(root), parking.kit_last_call(root_dir)
+        if whole + sum(f.stat().st_size for f in kit) / 2**20 > parking.CALL_CARRY_MIB:
             print(f"{name}: {mib:.1f} MiB that the training calls carry; the kit calls need not")
             _carry_plan(root_dir, keep, whole, top)
         else:
@@ -150,8 +151,8 @@ def park(keep: tuple[str, ...] = (), root: str = "logs/paper", carry: bool = Fal
 
 
 def _carry_plan(root: Path, keep: tuple[str, ...], whole: float, top: Path) -> None:
-    """Where the tree and all of ROOT/.parked pass what one call carries: which call carries which copy, in the
-    order of the --keep rows, and the rows that each call can run."""
+    """Where the tree and all of ROOT/.parked pass what one call carries, or what the kit's last call leaves: which
+    call carries which copy, in the order of the --keep rows, and the rows that each call can run."""
     runs = [(root / e["run"] / f"seed{e['seed']}").resolve() for e in ledger.ledger(root)]
     rows = []
     for k in keep:
@@ -159,11 +160,13 @@ def _carry_plan(root: Path, keep: tuple[str, ...], whole: float, top: Path) -> N
         found = [f for run in runs if parking.kept(run, dirs) and (f := parking.parked_in(root, run))]
         rows.append((k, [(_from_top(root / parking.CARRIED / r["blob"], top), r["bytes"] / 2**20) for _, r in found]))
     kit, free = parking.kit_last_call(root), parking.CALL_CARRY_MIB - parking.travelling_mib(root)
-    first = (free - sum(f.stat().st_size for f in kit) / 2**20, parking.CALL_CARRY_PATHS - len(kit))
+    kit_mib = sum(f.stat().st_size for f in kit) / 2**20
+    first = (free - kit_mib, parking.CALL_CARRY_PATHS - len(kit))
     calls = parking.carry_calls(rows, first, (free, parking.CALL_CARRY_PATHS))
-    print(f"the tree and {_from_top(root / parking.CARRIED, top)} make {whole:.1f} MiB, more than the "
-          f"{parking.CALL_CARRY_MIB} MiB a call carries: carry the copies one by one over these calls (a warm machine "
-          "keeps what came before)")
+    room = (f"the {parking.CALL_CARRY_MIB} MiB a call carries" if whole > parking.CALL_CARRY_MIB else
+            f"the {parking.CALL_CARRY_MIB - kit_mib:.1f} MiB that the kit's last call leaves")
+    print(f"the tree and {_from_top(root / parking.CARRIED, top)} make {whole:.1f} MiB, more than {room}: carry the "
+          "copies one by one over these calls (a warm machine keeps what came before)")
     if first[0] < 0:
         print(f"  warning: the kit's last call alone passes {parking.CALL_CARRY_MIB} MiB by {-first[0]:.1f} MiB: "
               "make the kit with smaller parts (KIT_PART, below)")

@@ -325,6 +325,12 @@ def test_park_carry_plans_the_calls_where_the_tree_and_the_copies_pass_a_call(
     paper.park(keep, root=".", carry=True)
     assert capsys.readouterr().out.splitlines()[3] == lines[3]
     monkeypatch.chdir(top)
+    # the tree and both copies fit one call, but not beside the kit's last part: planned too
+    monkeypatch.setattr(parking, "CALL_CARRY_MIB", parking.travelling_mib(Path.cwd()) + 2.5 * copy / 2**20)
+    paper.park(keep, root="camp", carry=True)
+    lines = capsys.readouterr().out.splitlines()
+    assert "MiB, more than the " in lines[1] and "MiB that the kit's last call leaves: carry the copies" in lines[1]
+    assert lines[2].startswith("  call 1, the kit's last, beside .devkit/kit.tar.part01") and "call 2" in lines[3]
     (kit / "kit.tar.part01").write_bytes(b"k" * (3 * copy))  # a last part that leaves the call no room
     paper.park(keep, root="camp", carry=True)
     assert "  warning: the kit's last call alone passes" in capsys.readouterr().out.splitlines()[2]
