@@ -142,7 +142,7 @@ def park(keep: tuple[str, ...] = (), root: str = "logs/paper", carry: bool = Fal
         name = _from_top(carried, top)  # what a call's carry names
         whole, kit = mib + parking.travelling_mib(root), parking.kit_last_call(root_dir)
         if whole + sum(f.stat().st_size for f in kit) / 2**20 > parking.CALL_CARRY_MIB:
-            print(f"{name}: {mib:.1f} MiB that the training calls carry; the kit calls need not")
+            print(f"{name}: {mib:.1f} MiB that the training calls carry, from the kit's last on")
             _carry_plan(root_dir, keep, whole, top)
         else:
             print(f"{name}: {mib:.1f} MiB that the training calls carry (carry [\"{name}\", ...]); the kit calls "
@@ -177,6 +177,9 @@ def _carry_plan(root: Path, keep: tuple[str, ...], whole: float, top: Path) -> N
         print(f"  call {i + 1}{beside}: carry {json.dumps(copies)}; rows it can run: {' '.join(ready) or 'none'}")
     if not kit:
         print("  (no kit in .devkit: make it, then park again, so that its last call carries copies beside it)")
+    elif whole <= parking.CALL_CARRY_MIB:
+        carried = _from_top(root / parking.CARRIED, top)
+        print(f"  (a machine that has the kit already: one call carries them all, carry [\"{carried}\"])")
 
 
 def _from_top(path: Path, top: Path) -> str:
@@ -268,8 +271,8 @@ def unpack(call_dir: Annotated[str, tyro.conf.Positional]) -> None:
     print("now commit it (git add -A results; git commit), before or while the next call runs")
     if any("iterations there" in line for line in lines):
         print(f"the tree a device call carries is now {parking.travelling_mib('.'):.1f} MiB: where the next call's "
-              "copies no longer fit beside it, `paper.py park --keep ROWS --carry` again, then commit (the machine "
-              "has the checkpoints it returned: that call carries only the copies it has not had yet)")
+              "copies no longer fit beside it, `paper.py park --keep ROWS --carry` again and commit; a warm machine "
+              "takes the checkpoints it returned back itself, so leave their new .parked copies out of that call")
 
 
 def kernel_cache(out: str = ".warpcache.tgz", tables: tuple[str, ...] = ()) -> None:

@@ -106,7 +106,7 @@ def test_table4_row_is_a_force_only_adversary(table4: dict, name: str) -> None:
     assert (summary["obs_dims"]["adversary"], summary["rnd_state_dim"]) == TABLE4[name]
 
 
-def test_fig2_plots_the_logged_metric_of_each_run(root: Path, table4: dict, tmp_path: Path) -> None:
+def test_fig2_plots_the_logged_metric_of_each_run(root: Path, table4: dict, table5: dict, tmp_path: Path) -> None:
     dirs, labels = curves.fig2_dirs(root)
     assert len(dirs) == len(experiments.FIG2_ROWS) and labels[0] == "Ours w/ total Privileged Info."
     assert curves.plot_fig2.__defaults__[0] == "/termination/count_per_step"  # Table IV's form
@@ -115,6 +115,9 @@ def test_fig2_plots_the_logged_metric_of_each_run(root: Path, table4: dict, tmp_
     assert curves.read_curve(dirs[0], "Loss/learning_rate")[0] == [0, 1]  # no curves.csv column: the events
     assert curves.read_curve(dirs[0], "/termination/count_per_step", 1)[0] == [0]  # a pass's first iterations
     assert curves.read_curve(dirs[0], "Loss/learning_rate", 1)[0] == [0]
+    finetune = experiments.finetune_dir(root, "ours")  # its iterations go on from the victim's
+    first = ledger.read_progress(finetune)["first"]
+    assert first > 0 and curves.read_curve(finetune, "Loss/learning_rate", 1)[0] == [first]
     with pytest.raises(UserError, match="no logged scalar /no/such"):
         curves.read_curve(dirs[0], "/no/such")
     out = tmp_path / "fig2.png"

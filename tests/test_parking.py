@@ -318,7 +318,7 @@ def test_park_carry_plans_the_calls_where_the_tree_and_the_copies_pass_a_call(
                           f'  call 2: carry ["camp/.parked/{no_rnd["blob"]}"]; rows it can run: table5:no_rnd:1',
                           f'  call 3: carry ["camp/.parked/{shi["blob"]}"]; rows it can run: table5:no_rnd:1 '
                           'table5:shi:1']
-    assert lines[0] == "camp/.parked: 0.0 MiB that the training calls carry; the kit calls need not"
+    assert lines[0] == "camp/.parked: 0.0 MiB that the training calls carry, from the kit's last on"
     assert "more than the" in lines[1] and len(lines) == 6
     top = Path.cwd()
     monkeypatch.chdir(campaign)  # from inside the root, a carry still names its copies from the checkout's top
@@ -329,8 +329,10 @@ def test_park_carry_plans_the_calls_where_the_tree_and_the_copies_pass_a_call(
     monkeypatch.setattr(parking, "CALL_CARRY_MIB", parking.travelling_mib(Path.cwd()) + 2.5 * copy / 2**20)
     paper.park(keep, root="camp", carry=True)
     lines = capsys.readouterr().out.splitlines()
-    assert "MiB, more than the " in lines[1] and "MiB that the kit's last call leaves: carry the copies" in lines[1]
+    room = parking.CALL_CARRY_MIB - (copy + 10) / 2**20  # less the kit's last part and install-kit.sh
+    assert f"MiB, more than the {room:.1f} MiB that the kit's last call leaves: carry the copies" in lines[1]
     assert lines[2].startswith("  call 1, the kit's last, beside .devkit/kit.tar.part01") and "call 2" in lines[3]
+    assert lines[-2] == '  (a machine that has the kit already: one call carries them all, carry ["camp/.parked"])'
     (kit / "kit.tar.part01").write_bytes(b"k" * (3 * copy))  # a last part that leaves the call no room
     paper.park(keep, root="camp", carry=True)
     assert "  warning: the kit's last call alone passes" in capsys.readouterr().out.splitlines()[2]

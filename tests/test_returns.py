@@ -3,6 +3,7 @@ call, into the caller's tree (`unpack`) or a later call's copy of it (`catch_up`
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -80,14 +81,26 @@ def test_catch_up_takes_what_the_machine_trained_further_and_nothing_else(tmp_pa
     assert returns.catch_up(kept, tree) == []  # caught up
 
 
+def _parked(tree: Path, checkpoints: dict[str, bytes]) -> None:
+    """The tree's parked.json, recording each checkpoint (its path under the root: its bytes) by git's blob id."""
+    records = {rel: {"blob": hashlib.sha1(b"blob %d\0" % len(d) + d).hexdigest(), "bytes": len(d), "commit": "c" * 40}
+               for rel, d in checkpoints.items()}
+    (tree / "results/campaign/parked.json").write_text(json.dumps(records))
+
+
 def test_catch_up_on_a_device_puts_back_a_returned_checkpoint_the_caller_parked_since(tmp_path: Path) -> None:
     """The caller unpacked a return and parked its checkpoint (the tree as far, without one): a device call takes
-    it back from what its machine returned, with its old time, so that the call neither carries nor returns it."""
+    it back from what its machine returned, with its old time, so that the call neither carries nor returns it;
+    only the very checkpoint that the tree records as parked."""
     kept, tree = tmp_path / "kept", tmp_path / "tree"
-    _run(kept, "adversary/full/seed1", 1500, 0, (2725,))
+    returned = _run(kept, "adversary/full/seed1", 1500, 0, (2725,)) / "model_2725.pt"
     _run(tree, "adversary/full/seed1", 1500, 1226)  # unpacked, recorded, then parked
-    _run(kept, "adversary/shi/seed1", 0, 100, (99,))
-    _run(tree, "adversary/shi/seed1", 0, 200)  # further here, parked: not the returned one
+    shi = _run(kept, "adversary/shi/seed1", 0, 100, (99,)) / "model_99.pt"
+    _run(tree, "adversary/shi/seed1", 0, 100, finished=True)  # as far, but another checkpoint parked
+    _run(kept, "adversary/no_rnd/seed1", 0, 100, (99,))
+    _run(tree, "adversary/no_rnd/seed1", 0, 100)  # as far, nothing parked: the tree's record stands
+    _parked(tree, {"adversary/full/seed1/model_2725.pt": returned.read_bytes(),
+                   "adversary/shi/seed1/model_99.pt": shi.read_bytes() + b" finished"})
     for f in kept.rglob("*"):
         os.utime(f, (1, 1))
     assert returns.catch_up(kept, tree) == []  # the caller's unpack: what it parked stays parked
@@ -98,7 +111,8 @@ def test_catch_up_on_a_device_puts_back_a_returned_checkpoint_the_caller_parked_
     assert len(lines) == 1 and "model_2725.pt: parked since it came back" in lines[0]
     assert zipfile.ZipFile(full / "model_2725.pt").read("data.pkl") == b"adversary/full/seed1 2725"
     assert (full / "model_2725.pt").stat().st_mtime == 1  # not newer than the call's start: pack leaves it
-    assert not list((tree / "results/campaign/adversary/shi/seed1").glob("model_*"))
+    for other in ("shi", "no_rnd"):
+        assert not list((tree / f"results/campaign/adversary/{other}/seed1").glob("model_*"))
     assert returns.catch_up(kept, tree, parked_too=True) == []
 
 

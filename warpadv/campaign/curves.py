@@ -26,7 +26,9 @@ def read_curve(log_dir: str | Path, metric: str, length: int | None = None) -> t
     if metric not in acc.Tags()["scalars"]:
         raise UserError(f"{log_dir} has no logged scalar {metric}: pass the log dir of a training run "
                         "(it holds events.out.tfevents.*) and a --metric it logged")
-    events = [e for e in acc.Scalars(metric) if length is None or e.step < length]
+    events = acc.Scalars(metric)
+    first = (ledger.read_progress(Path(log_dir)) or {}).get("first", min((e.step for e in events), default=0))
+    events = [e for e in events if length is None or e.step < first + length]
     return [e.step for e in events], [e.value for e in events]
 
 

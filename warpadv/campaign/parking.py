@@ -140,7 +140,7 @@ def unpark(root: str | Path, runs: Iterable[str | Path] | None = None) -> list[s
             del records[rel]
             continue
         data = _git(root, "cat-file", "blob", record["blob"], text=False)
-        if not _is_parked(data, record):
+        if not is_parked(data, record):
             in_repo = path.relative_to(Path(_git(root, "rev-parse", "--show-toplevel"))).as_posix()
             raise UserError(f"git's blob {record['blob']} is not {rel} as it was parked: restore it by hand "
                             f"(git show {record['commit'][:12]}:{in_repo} > {in_repo})")
@@ -153,7 +153,7 @@ def unpark(root: str | Path, runs: Iterable[str | Path] | None = None) -> list[s
     return restored
 
 
-def _is_parked(data: bytes, record: dict) -> bool:
+def is_parked(data: bytes, record: dict) -> bool:
     """Whether `data` is the checkpoint as it was parked: its size and, for git's sha1 ids, its blob id."""
     return len(data) == record["bytes"] and (len(record["blob"]) != 40 or hashlib.sha1(
         b"blob %d\0" % len(data) + data).hexdigest() == record["blob"])
@@ -167,7 +167,7 @@ def carry_copies(root: str | Path, runs: Iterable[str | Path]) -> list[str]:
     wanted = {rel: record for run in runs if (found := parked_in(root, Path(run))) for rel, record in [found]}
     for rel, record in wanted.items():
         copy = carried / record["blob"]
-        if not (copy.is_file() and _is_parked(copy.read_bytes(), record)):
+        if not (copy.is_file() and is_parked(copy.read_bytes(), record)):
             write_whole(copy, _git(root, "cat-file", "blob", record["blob"], text=False))
     blobs = {record["blob"] for record in wanted.values()}
     for stale in (f for f in carried.glob("*") if f.name not in blobs) if carried.is_dir() else ():
@@ -210,7 +210,7 @@ def _restore(root: Path, runs: list[Path]) -> list[str]:
     except UserError:
         copies = [root / CARRIED / record["blob"] for _, record in missing]
         data = [c.read_bytes() if c.is_file() else None for c in copies]  # each read once: 18–21 MB a memory row
-        torn = [c for c, d, (_, r) in zip(copies, data, missing) if d is not None and not _is_parked(d, r)]
+        torn = [c for c, d, (_, r) in zip(copies, data, missing) if d is not None and not is_parked(d, r)]
         if torn:
             raise UserError(f"{', '.join(map(str, torn))} carried, but not the checkpoint as it was parked: run "
                             "`python scripts/paper.py park --carry` in the repository and carry it again") from None

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path, PurePosixPath
 
 from ..errors import UserError
-from . import chunks, ledger
+from . import chunks, ledger, parking
 
 
 def newer(there: Path, here: Path) -> bool:
@@ -41,7 +41,7 @@ def catch_up(kept: Path, tree: Path = Path("."), parked_too: bool = False) -> li
     for run in runs:
         mine = tree / run.relative_to(kept)
         if not newer(run, mine):
-            if parked_too and (line := _parked_since(run, mine)):
+            if parked_too and (line := _parked_since(run, mine, tree / Path(*run.relative_to(kept).parts[:2]))):
                 lines.append(line)
             continue
         here = ledger.reach(mine) if mine.is_dir() else 0
@@ -63,10 +63,11 @@ def catch_up(kept: Path, tree: Path = Path("."), parked_too: bool = False) -> li
     return lines
 
 
-def _parked_since(run: Path, mine: Path) -> str | None:
-    """Put back the checkpoint of `run` into `mine`, as far but without one (parked since), keeping its time."""
-    newest = ledger.newest_checkpoint(run)
-    if newest is None or ledger.model_files(mine) or ledger.reach(run) != ledger.reach(mine):
+def _parked_since(run: Path, mine: Path, root: Path) -> str | None:
+    """Put back the checkpoint of `run` into `mine` (a run folder of campaign root `root`), keeping its time, where
+    it is the very checkpoint that root's parked.json records for that folder."""
+    newest, parked = ledger.newest_checkpoint(run), parking.parked_in(root, mine)
+    if newest is None or parked is None or not parking.is_parked(newest.read_bytes(), parked[1]):
         return None
     shutil.copy2(newest, mine / newest.name)  # its old time: the call's pack sends back only what trains further
     return f"{mine / newest.name}: parked since it came back, taken from what this machine returned"
