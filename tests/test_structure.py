@@ -9,16 +9,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = {"warpadv": ROOT / "warpadv", "warpadv.kernels": ROOT / "kernels", "warpadv.tasks": ROOT / "tasks"}
 """Each installed package and the folder it is installed from (pyproject's package-dir)."""
+BASE = {"errors", "files"}
+"""The modules below every folder: errors and whole-file writes."""
 MAY_IMPORT = {
     "errors": set(),
+    "files": set(),
     "kernels": set(),
-    "simulation": {"errors", "kernels"},
-    "policies": {"errors", "kernels", "simulation"},
-    "attacks": {"errors", "kernels", "simulation", "policies", "learning"},
-    "learning": {"errors", "policies"},
-    "tasks": {"errors", "kernels", "simulation", "policies", "attacks", "learning"},
-    "evaluation": {"errors", "kernels", "simulation", "policies", "attacks", "learning", "tasks"},
-    "campaign": {"errors", "simulation", "policies", "learning", "tasks", "evaluation"},
+    "simulation": BASE | {"kernels"},
+    "policies": BASE | {"kernels", "simulation"},
+    "attacks": BASE | {"kernels", "simulation", "policies", "learning"},
+    "learning": BASE | {"policies"},
+    "tasks": BASE | {"kernels", "simulation", "policies", "attacks", "learning"},
+    "evaluation": BASE | {"kernels", "simulation", "policies", "attacks", "learning", "tasks"},
+    "campaign": BASE | {"simulation", "policies", "learning", "tasks", "evaluation"},
 }
 """The one-way order of the folders of warpadv (and of kernels/ and tasks/): what each may import besides itself."""
 
