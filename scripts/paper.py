@@ -137,36 +137,37 @@ def park(keep: tuple[str, ...] = (), root: str = "logs/paper", carry: bool = Fal
         print(f"parked {path}")
     carried = root_dir / parking.CARRIED
     if carry and carried.is_dir():
-        mib = sum(f.stat().st_size for f in carried.iterdir()) / 2**20
+        copies = parking.mib(carried.iterdir())
         top = parking.checkout_top(root_dir)
         name = _from_top(carried, top)  # what a call's carry names
-        whole, kit = mib + parking.travelling_mib(root), parking.kit_last_call(root_dir)
-        if whole + sum(f.stat().st_size for f in kit) / 2**20 > parking.CALL_CARRY_MIB:
-            print(f"{name}: {mib:.1f} MiB that the training calls carry, from the kit's last on")
-            _carry_plan(root_dir, keep, whole, top)
+        tree, kit = parking.travelling_mib(root), parking.kit_last_call(root_dir)
+        if copies + tree + parking.mib(kit) > parking.CALL_CARRY_MIB:
+            print(f"{name}: {copies:.1f} MiB that the training calls carry, from the kit's last on")
+            _carry_plan(root_dir, keep, top, name, (tree, copies), kit)
         else:
-            print(f"{name}: {mib:.1f} MiB that the training calls carry (carry [\"{name}\", ...]); the kit calls "
+            print(f"{name}: {copies:.1f} MiB that the training calls carry (carry [\"{name}\", ...]); the kit calls "
                   "need not")
     _travel_line(root)
 
 
-def _carry_plan(root: Path, keep: tuple[str, ...], whole: float, top: Path) -> None:
-    """Where the tree and all of ROOT/.parked pass what one call carries, or what the kit's last call leaves: which
-    call carries which copy, in the order of the --keep rows, and the rows that each call can run."""
+def _carry_plan(root: Path, keep: tuple[str, ...], top: Path, carried: str, sizes: tuple[float, float],
+                kit: list[Path]) -> None:
+    """Where the tree and all of ROOT/.parked (`carried`, from the checkout's top; `sizes` their MiB) pass what one
+    call carries, or what the kit's last call leaves: which call carries which copy, in the order of the --keep
+    rows, and the rows that each call can run."""
     runs = [(root / e["run"] / f"seed{e['seed']}").resolve() for e in ledger.ledger(root)]
     rows = []
     for k in keep:
         dirs = [d.resolve() for d in experiments.keep_dirs(root, [k])]
         found = [f for run in runs if parking.kept(run, dirs) and (f := parking.parked_in(root, run))]
         rows.append((k, [(_from_top(root / parking.CARRIED / r["blob"], top), r["bytes"] / 2**20) for _, r in found]))
-    kit, free = parking.kit_last_call(root), parking.CALL_CARRY_MIB - parking.travelling_mib(root)
-    kit_mib = sum(f.stat().st_size for f in kit) / 2**20
+    whole, free, kit_mib = sum(sizes), parking.CALL_CARRY_MIB - sizes[0], parking.mib(kit)
     first = (free - kit_mib, parking.CALL_CARRY_PATHS - len(kit))
     calls = parking.carry_calls(rows, first, (free, parking.CALL_CARRY_PATHS))
     room = (f"the {parking.CALL_CARRY_MIB} MiB a call carries" if whole > parking.CALL_CARRY_MIB else
             f"the {parking.CALL_CARRY_MIB - kit_mib:.1f} MiB that the kit's last call leaves")
-    print(f"the tree and {_from_top(root / parking.CARRIED, top)} make {whole:.1f} MiB, more than {room}: carry the "
-          "copies one by one over these calls (a warm machine keeps what came before)")
+    print(f"the tree and {carried} make {whole:.1f} MiB, more than {room}: carry the copies one by one over these "
+          "calls (a warm machine keeps what came before)")
     if first[0] < 0:
         print(f"  warning: the kit's last call alone passes {parking.CALL_CARRY_MIB} MiB by {-first[0]:.1f} MiB: "
               "make the kit with smaller parts (KIT_PART, below)")
@@ -178,7 +179,6 @@ def _carry_plan(root: Path, keep: tuple[str, ...], whole: float, top: Path) -> N
     if not kit:
         print("  (no kit in .devkit: make it, then park again, so that its last call carries copies beside it)")
     elif whole <= parking.CALL_CARRY_MIB:
-        carried = _from_top(root / parking.CARRIED, top)
         print(f"  (a machine that has the kit already: one call carries them all, carry [\"{carried}\"])")
 
 

@@ -271,4 +271,9 @@ def travelling_mib(repo: str | Path) -> float:
     top = checkout_top(repo)
     listed = _git(top, "ls-files", "-z", "--cached", "--others", "--exclude-standard", text=False)
     files = {top / f.decode() for f in listed.split(b"\0") if f}
-    return sum(f.lstat().st_size for f in files if f.is_file() or f.is_symlink()) / 2**20  # a link travels as one
+    return mib(f for f in files if f.is_file() or f.is_symlink())
+
+
+def mib(files: Iterable[Path]) -> float:
+    """The files' size in MiB, a link's own (a link travels as one)."""
+    return sum(f.lstat().st_size for f in files) / 2**20
