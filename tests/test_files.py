@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from warpadv.files import write_whole
+from warpadv.files import torch_save_whole, write_whole
 
 
 def test_a_write_killed_midway_leaves_the_file_as_it_was(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -25,3 +25,13 @@ def test_a_write_killed_midway_leaves_the_file_as_it_was(tmp_path: Path, monkeyp
     monkeypatch.undo()
     write_whole(path, b"a newer checkpoint")
     assert path.read_bytes() == b"a newer checkpoint" and not partial.exists()
+
+
+def test_a_torch_checkpoint_saved_whole_loads_back(tmp_path: Path) -> None:
+    import torch
+
+    path = tmp_path / "model_3.pt"
+    torch_save_whole(path, {"iter": 3, "w": torch.arange(4.0)})
+    loaded = torch.load(path, weights_only=False)
+    assert loaded["iter"] == 3 and torch.equal(loaded["w"], torch.arange(4.0))
+    assert not path.with_name("model_3.pt.partial").exists()

@@ -126,7 +126,7 @@ def test_a_chunk_writes_its_last_checkpoint_once(tmp_path, monkeypatch) -> None:
                  num_learning_epochs=1).runner_cfg({"actor": ["policy"], "critic": ["policy"]})
     runner = Runner(_StandInEnv(), cfg, log_dir=str(tmp_path), meta={"task": "stand_in"})
     written = []
-    monkeypatch.setattr(runner_module, "write_whole", lambda path, data: written.append(Path(path).name))
+    monkeypatch.setattr(runner_module, "torch_save_whole", lambda path, obj: written.append(Path(path).name))
     runner.learn(3)  # iterations 0-2: periodic saves at 0 and 2, then the final save of 2 again
     runner.logger.close()
     assert written == ["model_0.pt", "model_2.pt"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 
@@ -16,3 +17,12 @@ def write_whole(path: str | Path, data: bytes | str) -> None:
     else:
         partial.write_text(data)
     partial.replace(path)
+
+
+def torch_save_whole(path: str | Path, obj: object) -> None:
+    """`torch.save` into `path`, whole or not at all (`write_whole`)."""
+    import torch  # here: what only writes records loads no torch
+
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    write_whole(path, buffer.getvalue())

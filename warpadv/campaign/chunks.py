@@ -10,7 +10,6 @@ import calendar
 import contextlib
 import dataclasses
 import fcntl
-import io
 import json
 import sys
 import time
@@ -18,7 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from ..errors import UserError
-from ..files import write_whole
+from ..files import torch_save_whole
 from . import ledger, parking
 
 
@@ -233,9 +232,7 @@ def drop_optimizer_moments(checkpoint: Path) -> bool:
         if key in data:
             data[key] = {**data[key], "state": {}}
     data[MOMENTS_DROPPED] = int(data.get("iter", 0))
-    buffer = io.BytesIO()
-    torch.save(data, buffer)
-    write_whole(checkpoint, buffer.getvalue())  # a kill mid-write keeps the full file
+    torch_save_whole(checkpoint, data)  # a kill mid-write keeps the full file
     return True
 
 

@@ -9,7 +9,6 @@ Runner.save writes rsl-rl's checkpoint with warpadv's training state in its `inf
 
 from __future__ import annotations
 
-import io
 import time
 from collections.abc import Callable
 
@@ -17,7 +16,7 @@ import torch
 from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils.logger import Logger
 
-from ..files import write_whole
+from ..files import torch_save_whole
 from .env_state import env_state
 
 
@@ -129,7 +128,5 @@ class Runner(OnPolicyRunner):
                           "task_state": self.task_state() if self.task_state else {},
                           "saved_unix": time.time(),  # a killed chunk's record ends here (campaign/chunks.py)
                           **(infos or {})}
-        buffer = io.BytesIO()
-        torch.save(saved, buffer)
-        write_whole(path, buffer.getvalue())  # a kill mid-save leaves the checkpoint before it whole
+        torch_save_whole(path, saved)  # a kill mid-save leaves the checkpoint before it whole
         self.logger.save_model(path, self.current_learning_iteration)
